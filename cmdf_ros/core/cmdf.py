@@ -1,0 +1,162 @@
+"""
+The consensus-on-measurement distributed filter (CMDF), Algorithm 1 of the paper.
+
+One sensor i, at step k, with the nominal covariances Q^u and R^u_j (the only ones a filter
+knows):
+
+    prediction   x_{k|k-1} = F x_{k-1|k-1},    P_{k|k-1} = F P_{k-1|k-1} F^T + Q^u
+    consensus    U^(0)_i = N H_i^T (R^u_i)^-1 H_i,    V^(0)_i = N H_i^T (R^u_i)^-1 y_i
+                 U^(m)_i = sum_j l_ij U^(m-1)_j,     V^(m)_i = sum_j l_ij V^(m-1)_j,  m = 1..L
+    correction   P_{k|k} = (P_{k|k-1}^-1 + U^(L)_i)^-1
+                 x_{k|k} = P_{k|k} (P_{k|k-1}^-1 x_{k|k-1} + V^(L)_i)
+
+`SensorFilter` is the per-sensor state machine that the ROS sensor node drives round by round;
+`run_network` runs every sensor in one process with the very same arithmetic and is the
+reference the distributed network is tested against.
+"""
+
+import numpy as np
+
+
+def local_information(H, R_nominal, y, N):
+    """
+    Return the round-0 information pair of one sensor.
+
+        U = N H^T R^-1 H,    V = N H^T R^-1 y
+
+    R^-1 is applied through a solve, never an explicit inverse.
+    """
+    H = np.asarray(H, dtype=float)
+    RinvH = np.linalg.solve(R_nominal, H)
+    Rinvy = np.linalg.solve(R_nominal, np.asarray(y, dtype=float))
+    U = N * (H.T @ RinvH)
+    # The exact product is symmetric; rounding is not, and asymmetry would leak into P.
+    U = 0.5 * (U + U.T)
+    V = N * (H.T @ Rinvy)
+    return U, V
+
+
+def mix(weights, values):
+    """
+    Return one consensus round, sum_j l_ij X_j.
+
+    Summed in ascending sender id so that every process adds in the same order and the
+    distributed result equals the in-process one bit for bit where the inputs are equal.
+    """
+    missing = sorted(set(weights) - set(values))
+    if missing:
+        raise KeyError(f'mix: no value from sender(s) {missing}')
+    total = None
+    for j in sorted(weights):
+        term = weights[j] * values[j]
+        total = term if total is None else total + term
+    return total
+
+
+def predict(F, Q_nominal, x, P):
+    """Return the prediction x_{k|k-1} = F x, P_{k|k-1} = F P F^T + Q^u."""
+    x_prior = F @ x
+    P_prior = F @ P @ F.T + Q_nominal
+    return x_prior, 0.5 * (P_prior + P_prior.T)
+
+
+def correct(x_prior, P_prior, U, V):
+    """
+    Return the correction in information form.
+
+        P_{k|k} = (P_{k|k-1}^-1 + U)^-1,    x_{k|k} = P_{k|k} (P_{k|k-1}^-1 x_{k|k-1} + V)
+    """
+    n = P_prior.shape[0]
+    eye = np.eye(n)
+    info_prior = np.linalg.solve(P_prior, eye)
+    info_prior = 0.5 * (info_prior + info_prior.T)
+    info_post = info_prior + U
+    P_post = np.linalg.solve(info_post, eye)
+    P_post = 0.5 * (P_post + P_post.T)
+    x_post = P_post @ (info_prior @ x_prior + V)
+    return x_post, P_post
+
+
+class SensorFilter:
+    """
+    CMDF state of one sensor, driven one consensus round at a time.
+
+    The owner calls `begin_step(y)`, then `mix_round(received)` L times (each time with the
+    round-m pairs of every sensor in `weights`, itself included), then `finish(U, V)`.
+    """
+
+    def __init__(self, scenario, sensor_id, L=None):
+        """Start from x_{0|0} = x0 and P_{0|0} = P0 of the scenario."""
+        if not 1 <= sensor_id <= scenario.N:
+            raise ValueError(f'sensor_id: {sensor_id} is not in 1..{scenario.N}')
+        self.scenario = scenario
+        self.sensor_id = sensor_id
+        self.L = scenario.L if L is None else int(L)
+        if self.L < 0:
+            raise ValueError(f'L: must be >= 0, got {self.L}')
+        self.sensor = scenario.sensors[sensor_id - 1]
+        row = scenario.W[sensor_id - 1]
+        self.weights = {j + 1: float(row[j]) for j in range(scenario.N)
+                        if row[j] > 0.0 or j == sensor_id - 1}
+        self.x = np.array(scenario.x0, dtype=float)
+        self.P = np.array(scenario.P0, dtype=float)
+        self.k = 0
+        self._prior = None
+
+    @property
+    def neighbours(self):
+        """Return the in-neighbour ids (self excluded) whose pairs each round needs."""
+        return tuple(j for j in sorted(self.weights) if j != self.sensor_id)
+
+    def begin_step(self, y):
+        """Predict, then return the round-0 pair (U^(0)_i, V^(0)_i) for measurement y."""
+        s = self.scenario
+        self._prior = predict(s.F, s.Q_nominal, self.x, self.P)
+        return local_information(self.sensor.H, self.sensor.R_nominal, y, s.N)
+
+    def mix_round(self, received):
+        """Return the next round's pair from `received[j] = (U_j, V_j)`, self included."""
+        U = mix(self.weights, {j: uv[0] for j, uv in received.items()})
+        V = mix(self.weights, {j: uv[1] for j, uv in received.items()})
+        return 0.5 * (U + U.T), V
+
+    def finish(self, U, V):
+        """Correct with the round-L pair, store and return (x_{k|k}, P_{k|k})."""
+        if self._prior is None:
+            raise RuntimeError('finish() called before begin_step()')
+        x_prior, P_prior = self._prior
+        self.x, self.P = correct(x_prior, P_prior, U, V)
+        self._prior = None
+        self.k += 1
+        return self.x, self.P
+
+    def reset(self, x, P, k):
+        """Restart from a given posterior (used when a sensor rejoins a running network)."""
+        self.x = np.array(x, dtype=float)
+        self.P = np.array(P, dtype=float)
+        self.k = int(k)
+        self._prior = None
+
+
+def run_network(scenario, measurements, L=None):
+    """
+    Run CMDF for every sensor in one process; return (x_hat (K, N, n), P (K, N, n, n)).
+
+    `measurements[k-1][i-1]` is y_{i,k}. The arithmetic is exactly that of `SensorFilter`,
+    round by round, which is what each ROS sensor node executes.
+    """
+    N, n = scenario.N, scenario.n
+    filters = [SensorFilter(scenario, i + 1, L) for i in range(N)]
+    K = len(measurements)
+    x_hat = np.empty((K, N, n))
+    P_hat = np.empty((K, N, n, n))
+    for k, ys in enumerate(measurements):
+        if len(ys) != N:
+            raise ValueError(f'measurements[{k}]: expected {N} sensors, got {len(ys)}')
+        pairs = {f.sensor_id: f.begin_step(ys[f.sensor_id - 1]) for f in filters}
+        for _ in range(filters[0].L):
+            pairs = {f.sensor_id: f.mix_round({j: pairs[j] for j in f.weights})
+                     for f in filters}
+        for f in filters:
+            x_hat[k, f.sensor_id - 1], P_hat[k, f.sensor_id - 1] = f.finish(*pairs[f.sensor_id])
+    return x_hat, P_hat

@@ -1,0 +1,133 @@
+"""
+Seeded simulation of the plant under the actual covariances, and Monte Carlo checks.
+
+    x_{k+1} = F x_k + w_k,   w_k ~ N(0, Q)        (actual Q, not Q^u)
+    y_{i,k} = H_i x_k + v_{i,k},   v_{i,k} ~ N(0, R_i)
+
+The initial truth is drawn as x_0 ~ N(x0, P0), so that the filter's initial estimate x0 has
+error covariance P0 = Sigma^t_{0|0}. The draw order is fixed (x_0; then per step w, v_1..v_N
+from one Generator), so the ROS plant node and the offline tools produce the same numbers
+from the same seed.
+"""
+
+import numpy as np
+from scipy import stats
+
+from .indices import index_recursion
+
+
+def _gaussian(rng, cov_chol, size=None):
+    """Return N(0, C) draws from the Cholesky factor of C."""
+    m = cov_chol.shape[0]
+    shape = (m,) if size is None else (size, m)
+    return rng.standard_normal(shape) @ cov_chol.T
+
+
+class Plant:
+    """The true target and its sensors under the actual noise covariances."""
+
+    def __init__(self, scenario, rng):
+        """Draw x_0 ~ N(x0, P0) from `rng` (a numpy Generator, seeded by the caller)."""
+        self.scenario = scenario
+        self.rng = rng
+        self._chol_Q = np.linalg.cholesky(scenario.Q)
+        self._chol_R = [np.linalg.cholesky(s.R) for s in scenario.sensors]
+        self.x = scenario.x0 + _gaussian(rng, np.linalg.cholesky(scenario.P0))
+        self.k = 0
+
+    def step(self):
+        """Advance one step; return (x_k, [y_{1,k}, ..., y_{N,k}])."""
+        s = self.scenario
+        self.x = s.F @ self.x + _gaussian(self.rng, self._chol_Q)
+        ys = [sen.H @ self.x + _gaussian(self.rng, c) for sen, c in zip(s.sensors, self._chol_R)]
+        self.k += 1
+        return self.x.copy(), ys
+
+
+def simulate(scenario, steps, seed):
+    """Return (truth (K+1, n) with truth[0] = x_0, measurements[k-1][i-1] = y_{i,k})."""
+    plant = Plant(scenario, np.random.default_rng(seed))
+    truth = [plant.x.copy()]
+    measurements = []
+    for _ in range(steps):
+        x, ys = plant.step()
+        truth.append(x)
+        measurements.append(ys)
+    return np.array(truth), measurements
+
+
+def _mc_errors(scenario, runs, steps, rng, L, progress=None):
+    """
+    Return the estimation errors e_{i,k|k} (runs, K, N, n) of CMDF over `runs` realisations.
+
+    The gains of CMDF do not depend on the data (Sigma^f is deterministic), so all runs share
+    them and the filter is applied to every run at once; the estimate follows eq. (cal xf):
+    x_{k|k} = Sigma^f_{k|k} ((Sigma^f_{k|k-1})^-1 x_{k|k-1} + sum_j N l^(L)_ij H_j^T R^u_j^-1 y_j).
+    """
+    s = scenario.with_L(L) if L is not None else scenario
+    N, n = s.N, s.n
+    WL = np.linalg.matrix_power(s.W, s.L)
+    rec = index_recursion(s, steps)
+    chol_Q = np.linalg.cholesky(s.Q)
+    chol_R = [np.linalg.cholesky(sen.R) for sen in s.sensors]
+    # G_j = N H_j^T (R^u_j)^-1 maps y_j to its round-0 V_j.
+    G = [N * np.linalg.solve(sen.R_nominal, sen.H).T for sen in s.sensors]
+    x = s.x0 + _gaussian(rng, np.linalg.cholesky(s.P0), runs)          # (runs, n)
+    xhat = np.broadcast_to(s.x0, (runs, N, n)).copy()
+    errors = np.empty((runs, steps, N, n))
+    for k in range(steps):
+        x = x @ s.F.T + _gaussian(rng, chol_Q, runs)
+        V0 = np.stack([(x @ sen.H.T + _gaussian(rng, c, runs)) @ g.T
+                       for sen, c, g in zip(s.sensors, chol_R, G)], axis=1)  # (runs, N, n)
+        VL = np.einsum('ij,rjn->rin', WL, V0)
+        xprior = xhat @ s.F.T
+        info_prior = np.linalg.inv(rec.sigma_f_prior[k])                # (N, n, n)
+        rhs = np.einsum('iab,rib->ria', info_prior, xprior) + VL
+        xhat = np.einsum('iab,rib->ria', rec.sigma_f[k], rhs)
+        errors[:, k] = x[:, None, :] - xhat
+        if progress is not None:
+            progress(k + 1, steps)
+    return errors
+
+
+class MonteCarloResult:
+    """Empirical error covariance of every sensor and step, and its consistency tests."""
+
+    def __init__(self, errors, recursion):
+        """Keep the errors (runs, K, N, n) and the analytic recursion they are compared with."""
+        self.errors = errors
+        self.recursion = recursion
+        self.runs = errors.shape[0]
+        # E{e e^T} about the known mean 0 (the filter is unbiased from an unbiased start).
+        self.empirical = np.einsum('rkia,rkib->kiab', errors, errors) / self.runs
+
+    def nees(self, which):
+        """Return the average NEES e^T C^-1 e over runs, (K, N), for C = sigma_t or sigma_f."""
+        C = getattr(self.recursion, which)
+        sol = np.linalg.solve(C[None], self.errors[..., None])[..., 0]
+        return np.einsum('rkia,rkia->ki', self.errors, sol) / self.runs
+
+    def p_values(self, which):
+        """
+        Two-sided p-values (K, N) of H0: the errors have covariance C (`which`).
+
+        Under H0 and Gaussian noise, runs * NEES is chi-square with runs * n degrees of freedom
+        (the runs are independent), so the test is exact for every sensor and step.
+        """
+        n = self.errors.shape[-1]
+        dof = self.runs * n
+        t = self.runs * self.nees(which)
+        lower = stats.chi2.cdf(t, dof)
+        return np.clip(2.0 * np.minimum(lower, 1.0 - lower), 0.0, 1.0)
+
+
+def monte_carlo(scenario, runs, steps, seed, L=None, progress=None):
+    """Run `runs` seeded realisations of plant and CMDF; return a `MonteCarloResult`."""
+    if runs < 2:
+        raise ValueError(f'runs: need at least 2, got {runs}')
+    if steps < 1:
+        raise ValueError(f'steps: need at least 1, got {steps}')
+    s = scenario.with_L(L) if L is not None else scenario
+    rng = np.random.default_rng(seed)
+    errors = _mc_errors(s, runs, steps, rng, None, progress)
+    return MonteCarloResult(errors, index_recursion(s, steps))

@@ -1,0 +1,1 @@
+"""cmdf_ros tools."""

@@ -1,0 +1,13 @@
+"""The house style: ament_flake8 (99 columns, single quotes, google import order)."""
+
+from ament_flake8.main import main_with_errors
+import pytest
+
+
+@pytest.mark.flake8
+@pytest.mark.linter
+def test_flake8():
+    """Lint the whole package, tests, tools and benchmarks."""
+    rc, errors = main_with_errors(argv=['cmdf_ros', 'test', 'bench', 'setup.py'])
+    assert rc == 0, \
+        'Found %d code style errors / warnings:\n' % len(errors) + '\n'.join(errors)
