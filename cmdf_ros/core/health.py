@@ -1,0 +1,57 @@
+"""
+Numerical health of a covariance: finite, symmetric, positive definite, bounded.
+
+A filter that is fed a nominal model that is not detectable, or that loses symmetry through
+rounding, keeps producing numbers; this module says what went wrong before those numbers
+turn into NaN downstream.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+SYMMETRY_TOL = 1e-8
+"""Relative asymmetry ||P - P^T||_max / ||P||_max above which P is reported."""
+
+GROWTH_LIMIT = 1e8
+"""Tr(P) / Tr(P0) above which a covariance counts as growing without bound."""
+
+
+@dataclass(frozen=True)
+class Health:
+    """Verdict on one covariance: ok, and the problems found (empty when ok)."""
+
+    ok: bool
+    problems: tuple
+
+    def __str__(self):
+        """Return 'ok' or the problems joined by '; '."""
+        return 'ok' if self.ok else '; '.join(self.problems)
+
+
+def check_covariance(P, reference_trace=None, name='P'):
+    """
+    Check a covariance matrix and return its `Health`.
+
+    `reference_trace` (e.g. Tr(P0) or the steady-state trace) scales the growth test; without
+    it only finiteness, symmetry and definiteness are checked.
+    """
+    P = np.asarray(P, dtype=float)
+    problems = []
+    if P.ndim != 2 or P.shape[0] != P.shape[1]:
+        return Health(False, (f'{name}: not a square matrix, shape {P.shape}',))
+    if not np.all(np.isfinite(P)):
+        return Health(False, (f'{name}: contains NaN or Inf',))
+    scale = max(np.abs(P).max(), np.finfo(float).tiny)
+    asym = np.abs(P - P.T).max() / scale
+    if asym > SYMMETRY_TOL:
+        problems.append(f'{name}: lost symmetry (relative asymmetry {asym:.2e})')
+    ev = np.linalg.eigvalsh(0.5 * (P + P.T))
+    if ev.min() <= 0.0:
+        problems.append(f'{name}: not positive definite (smallest eigenvalue {ev.min():.3e})')
+    if reference_trace is not None and reference_trace > 0:
+        ratio = np.trace(P) / reference_trace
+        if ratio > GROWTH_LIMIT:
+            problems.append(f'{name}: growing without bound (trace {ratio:.2e} times the '
+                            'reference; is the nominal model detectable?)')
+    return Health(not problems, tuple(problems))
