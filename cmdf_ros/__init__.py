@@ -1,0 +1,1 @@
+"""ROS 2 nodes and tools for consensus-based distributed filtering (CMDF)."""

@@ -1,0 +1,1 @@
+"""Filter mathematics, scenarios and topology: numpy, scipy and yaml only, never rclpy."""

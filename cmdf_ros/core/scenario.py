@@ -1,0 +1,566 @@
+"""
+Scenarios: a plant, its sensors and their network, read from YAML and validated once.
+
+A scenario file looks like this (Example 1 of the paper)::
+
+    name: example1
+    model:
+      F: [[1.0]]
+      Q: [[1.0]]           # actual process noise covariance
+      Q_nominal: [[2.0]]   # what the filters are told (Q^u)
+    initial:
+      x0: [0.0]
+      P0: [[4.0]]          # Sigma_{0|0}, shared by the three indices
+    sensors:               # sensor ids are 1..N, in this order
+      - {H: [[1.0]], R: [[1.0]], R_nominal: [[1.0]]}
+      - {H: [[1.0]], R: [[1.0]], R_nominal: [[1.0]]}
+      - {H: [[1.0]], R: [[0.1]], R_nominal: [[0.11]]}
+    topology:
+      edges: [[1, 2], [2, 3]]   # undirected links between sensor ids
+      weights: metropolis       # or an explicit N x N matrix
+    consensus_rounds: 2         # L
+
+Conveniences: a covariance (``Q``, ``Q_nominal``, ``P0``, ``R``, ``R_nominal``) may be
+written as a plain number ``s``, meaning ``s * I`` of the size fixed by ``F`` (for ``Q``,
+``Q_nominal``, ``P0``) or by the rows of that sensor's ``H`` (for ``R``, ``R_nominal``), or as
+``{diag: [d1, d2, ...]}`` for a diagonal matrix. ``F``, ``H`` and explicit weights are
+always written as lists of rows, ``x0`` as a list. Integer literals are read as floats, and
+exponent notation without a dot (``1e-3``) is read as a number, not as a string as plain
+YAML 1.1 would. Optional top-level keys: ``description`` (a string), ``seed`` (an integer,
+default 0) and ``steps`` (an integer, default 50). ``weights`` is ``metropolis``
+(``l_ij = 1 / max(|N_i|, |N_j|)`` with ``|N_i|`` = degree + 1) or an explicit ``N x N``
+matrix whose row i holds the weights sensor i gives to each sensor. Duplicate edges and
+either orientation of an edge are accepted and mean the same link.
+
+Everything else is rejected with one ``ScenarioError`` whose message starts with the path of
+the offending field, for example ``sensors[2].R: not positive definite (smallest eigenvalue
+-0.5)``. List positions in these paths count from 1, so ``sensors[2]`` is sensor 2 and
+``topology.edges[1]`` is the first edge. Rejected are: unknown keys at any level (with a
+suggestion for near misses), duplicate keys, missing fields, values of the wrong type
+(strings or booleans where numbers are expected), ragged lists, NaN or infinite values,
+wrong shapes, covariances that are not symmetric or not positive definite, an empty sensor
+list, malformed edges, self loops, unknown sensor ids, a disconnected graph, explicit
+weights that are negative, not row-stochastic, positive between sensors without an edge, or
+whose positive entries do not form a strongly connected network, and a negative or
+fractional ``consensus_rounds``. Explicit weights that are not doubly stochastic or have a
+zero diagonal entry are accepted, but ``Scenario.warnings`` says that the paper's theory
+does not cover them. Nothing given is silently changed, apart from integers read as floats.
+"""
+
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+import difflib
+import math
+import re
+
+import numpy as np
+import yaml
+
+from .errors import ScenarioError
+from .topology import metropolis_weights, reachable
+
+SYMMETRY_RTOL = 1e-9
+STOCHASTIC_TOL = 1e-9
+
+_TOP_REQUIRED = ('name', 'model', 'initial', 'sensors', 'topology', 'consensus_rounds')
+_TOP_OPTIONAL = ('description', 'seed', 'steps')
+_THEORY_NOTE = ("the paper's theory assumes a doubly stochastic weight matrix with a "
+                'positive diagonal and does not cover these weights')
+
+
+class _Loader(yaml.SafeLoader):
+    """A SafeLoader that rejects duplicate keys and reads ``1e-3`` as a number."""
+
+    def construct_mapping(self, node, deep=False):
+        """Construct a mapping, refusing a key that appears twice."""
+        if isinstance(node, yaml.MappingNode):
+            seen = set()
+            for key_node, _ in node.value:
+                if key_node.tag == 'tag:yaml.org,2002:merge':
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    duplicate = key in seen
+                except TypeError:
+                    # Unhashable keys get their own error from SafeLoader below.
+                    continue
+                if duplicate:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f'duplicate key {key!r}', key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+# YAML 1.1 needs a dot in a float, so PyYAML reads 1e-3 as the string '1e-3'.
+_Loader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r'^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$'),
+    list('-+0123456789.'))
+
+
+def _frozen(value):
+    """Return a read-only float64 array holding value (no copy if it already is one)."""
+    if (isinstance(value, np.ndarray) and value.dtype == np.float64
+            and not value.flags.writeable):
+        return value
+    arr = np.array(value, dtype=np.float64)
+    arr.setflags(write=False)
+    return arr
+
+
+# eq=False: the generated __eq__ would compare numpy arrays and raise on truth testing.
+@dataclass(frozen=True, eq=False)
+class Sensor:
+    """One sensor: its measurement model and its actual and nominal noise."""
+
+    id: int  # noqa: A003 (the name the API contract gives)
+    H: np.ndarray
+    R: np.ndarray
+    R_nominal: np.ndarray
+
+    def __post_init__(self):
+        """Store the matrices as read-only float64 arrays."""
+        object.__setattr__(self, 'id', int(self.id))
+        for name in ('H', 'R', 'R_nominal'):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+
+    @property
+    def m(self):
+        """Return the measurement size (rows of H)."""
+        return self.H.shape[0]
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """
+    A validated scenario; build it with ``load_scenario`` or ``parse_scenario``.
+
+    ``W[i - 1, j - 1]`` is ``l_ij``, the weight sensor i gives to sensor j. ``edges`` are
+    1-based pairs with ``i < j``, sorted and without duplicates. All arrays are read-only
+    float64.
+    """
+
+    name: str
+    F: np.ndarray
+    Q: np.ndarray
+    Q_nominal: np.ndarray
+    x0: np.ndarray
+    P0: np.ndarray
+    sensors: tuple[Sensor, ...]
+    edges: tuple[tuple[int, int], ...]
+    W: np.ndarray
+    weights_rule: str
+    L: int
+    warnings: tuple[str, ...]
+    source: str
+    seed: int = 0
+    steps: int = 50
+    description: str = ''
+
+    def __post_init__(self):
+        """Store arrays read-only and sequences as tuples."""
+        for name in ('F', 'Q', 'Q_nominal', 'x0', 'P0', 'W'):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+        object.__setattr__(self, 'sensors', tuple(self.sensors))
+        object.__setattr__(self, 'edges', tuple((int(i), int(j)) for i, j in self.edges))
+        object.__setattr__(self, 'warnings', tuple(self.warnings))
+
+    @property
+    def N(self):
+        """Return the number of sensors."""
+        return len(self.sensors)
+
+    @property
+    def n(self):
+        """Return the state size."""
+        return self.F.shape[0]
+
+    def in_neighbours(self, i):
+        """Return the 1-based ids j != i with ``W[i - 1, j - 1] > 0``, ascending."""
+        if isinstance(i, bool) or int(i) != i or not 1 <= i <= self.N:
+            raise ValueError(f'sensor id must be in 1..{self.N}, got {i!r}')
+        row = self.W[int(i) - 1]
+        return tuple(j + 1 for j in range(self.N) if j != int(i) - 1 and row[j] > 0)
+
+    def with_L(self, L):
+        """Return a copy with ``consensus_rounds`` set to L (an integer >= 0)."""
+        return replace(self, L=_integer(L, 'consensus_rounds', minimum=0))
+
+    def to_dict(self):
+        """Return plain lists and dicts that ``parse_scenario`` turns back into this."""
+        if self.weights_rule == 'metropolis':
+            weights = 'metropolis'
+        else:
+            weights = self.W.tolist()
+        return {
+            'name': self.name,
+            'description': self.description,
+            'seed': self.seed,
+            'steps': self.steps,
+            'model': {'F': self.F.tolist(), 'Q': self.Q.tolist(),
+                      'Q_nominal': self.Q_nominal.tolist()},
+            'initial': {'x0': self.x0.tolist(), 'P0': self.P0.tolist()},
+            'sensors': [{'H': s.H.tolist(), 'R': s.R.tolist(),
+                         'R_nominal': s.R_nominal.tolist()} for s in self.sensors],
+            'topology': {'edges': [[i, j] for i, j in self.edges], 'weights': weights},
+            'consensus_rounds': self.L,
+        }
+
+
+def load_scenario(path):
+    """Read and validate a scenario YAML file; raise ScenarioError on any problem."""
+    source = str(path)
+    try:
+        with open(path, encoding='utf-8') as stream:
+            text = stream.read()
+    except OSError as err:
+        raise _with_source(ScenarioError(
+            source, f'cannot read the file ({err.strerror or err})'), source) from None
+    except UnicodeDecodeError as err:
+        raise _with_source(ScenarioError(
+            source, f'not UTF-8 text ({err.reason} at byte {err.start})'), source) from None
+    try:
+        data = yaml.load(text, Loader=_Loader)
+    except yaml.YAMLError as err:
+        raise _with_source(ScenarioError(source, _yaml_problem(err)), source) from None
+    if data is None:
+        raise _with_source(ScenarioError(source, 'the file is empty'), source)
+    return parse_scenario(data, source)
+
+
+def parse_scenario(data, source='<dict>'):
+    """Validate a scenario given as nested dicts and lists (as YAML loads it)."""
+    source = str(source)
+    try:
+        return _parse(data, source)
+    except ScenarioError as err:
+        err.source = source
+        raise
+
+
+def _with_source(err, source):
+    err.source = source
+    return err
+
+
+def _yaml_problem(err):
+    mark = getattr(err, 'problem_mark', None)
+    problem = getattr(err, 'problem', None) or str(err)
+    if mark is not None:
+        return f'invalid YAML at line {mark.line + 1}, column {mark.column + 1}: {problem}'
+    return f'invalid YAML: {problem}'
+
+
+def _parse(data, source):
+    if not isinstance(data, Mapping):
+        raise ScenarioError(source, f'expected a mapping at the top level, got {_describe(data)}')
+    _check_keys(data, '', _TOP_REQUIRED, _TOP_OPTIONAL)
+    name = _string(data['name'], 'name')
+    if not name:
+        raise ScenarioError('name', 'must not be empty')
+    description = _string(data.get('description', ''), 'description')
+    seed = _integer(data.get('seed', 0), 'seed', minimum=0)
+    steps = _integer(data.get('steps', 50), 'steps', minimum=1)
+
+    model = data['model']
+    _check_keys(model, 'model', ('F', 'Q', 'Q_nominal'))
+    F = _matrix(model['F'], 'model.F')
+    if F.shape[0] != F.shape[1]:
+        raise ScenarioError('model.F', f'must be square, got shape {F.shape}')
+    n = F.shape[0]
+    by_F = f'(n = {n} is set by model.F)'
+    Q = _covariance(model['Q'], 'model.Q', n, by_F)
+    Q_nominal = _covariance(model['Q_nominal'], 'model.Q_nominal', n, by_F)
+
+    initial = data['initial']
+    _check_keys(initial, 'initial', ('x0', 'P0'))
+    x0 = _vector(initial['x0'], 'initial.x0')
+    if x0.shape != (n,):
+        raise ScenarioError('initial.x0', f'expected length {n}, got {x0.shape[0]} {by_F}')
+    P0 = _covariance(initial['P0'], 'initial.P0', n, by_F)
+
+    sensors = _sensors(data['sensors'], n)
+    N = len(sensors)
+
+    topology = data['topology']
+    _check_keys(topology, 'topology', ('edges', 'weights'))
+    edges = _edges(topology['edges'], N)
+    unreached = sorted(set(range(1, N + 1)) - set(reachable(N, edges)))
+    if unreached:
+        raise ScenarioError('topology.edges', 'graph is not connected: '
+                            f'{_ids(unreached)} cannot be reached from sensor 1')
+    W, rule, warnings = _weights(topology['weights'], N, edges)
+
+    L = _integer(data['consensus_rounds'], 'consensus_rounds', minimum=0)
+    return Scenario(name=name, F=F, Q=Q, Q_nominal=Q_nominal, x0=x0, P0=P0,
+                    sensors=sensors, edges=edges, W=W, weights_rule=rule, L=L,
+                    warnings=warnings, source=source, seed=seed, steps=steps,
+                    description=description)
+
+
+def _sensors(value, n):
+    if not isinstance(value, (list, tuple)):
+        raise ScenarioError('sensors', f'expected a list of sensors, got {_describe(value)}')
+    if not value:
+        raise ScenarioError('sensors', 'must list at least one sensor')
+    sensors = []
+    for k, entry in enumerate(value, start=1):
+        path = f'sensors[{k}]'
+        _check_keys(entry, path, ('H', 'R', 'R_nominal'))
+        H = _matrix(entry['H'], f'{path}.H')
+        if H.shape[1] != n:
+            raise ScenarioError(f'{path}.H', f'expected {n} columns (the state size n = {n} '
+                                f'set by model.F), got shape {H.shape}')
+        m = H.shape[0]
+        by_H = f'(m = {m} is set by the rows of {path}.H)'
+        R = _covariance(entry['R'], f'{path}.R', m, by_H)
+        R_nominal = _covariance(entry['R_nominal'], f'{path}.R_nominal', m, by_H)
+        sensors.append(Sensor(id=k, H=H, R=R, R_nominal=R_nominal))
+    return tuple(sensors)
+
+
+def _edges(value, N):
+    value = _plain(value)
+    if not isinstance(value, (list, tuple)):
+        raise ScenarioError('topology.edges',
+                            f'expected a list of [i, j] pairs, got {_describe(value)}')
+    links = set()
+    for k, edge in enumerate(value, start=1):
+        path = f'topology.edges[{k}]'
+        if not isinstance(edge, (list, tuple)) or len(edge) != 2:
+            raise ScenarioError(path, f'expected a pair [i, j] of sensor ids, got '
+                                f'{_describe(edge)}')
+        i, j = (_sensor_id(v, path, N) for v in edge)
+        if i == j:
+            raise ScenarioError(path, f'self loop on sensor {i} (a sensor always uses its own '
+                                'data; list only links between different sensors)')
+        links.add((min(i, j), max(i, j)))
+    return tuple(sorted(links))
+
+
+def _sensor_id(value, path, N):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ScenarioError(path, f'expected integer sensor ids, got {_describe(value)}')
+    if not 1 <= value <= N:
+        raise ScenarioError(path, f'unknown sensor id {int(value)} (the sensors are 1..{N})')
+    return int(value)
+
+
+def _weights(value, N, edges):
+    """Return (W, rule, warnings) for a weights entry that passed all checks."""
+    field = 'topology.weights'
+    value = _plain(value)
+    if isinstance(value, str):
+        if value == 'metropolis':
+            return metropolis_weights(N, edges), 'metropolis', ()
+        raise ScenarioError(field, f"unknown weight rule {value!r}; expected 'metropolis' or "
+                            f'an explicit {N} x {N} matrix')
+    W = _matrix(value, field, f"'metropolis' or an explicit {N} x {N} matrix")
+    if W.shape != (N, N):
+        raise ScenarioError(field, f'expected shape ({N}, {N}), got {W.shape} '
+                            f'(N = {N} sensors)')
+    negative = np.argwhere(W < 0)
+    if negative.size:
+        i, j = negative[0]
+        raise ScenarioError(field, f'negative weight {W[i, j]:g} at row {i + 1}, '
+                            f'column {j + 1}')
+    rows = W.sum(axis=1)
+    off = np.flatnonzero(np.abs(rows - 1.0) > STOCHASTIC_TOL)
+    if off.size:
+        i = off[0]
+        raise ScenarioError(field, f'row {i + 1} sums to {rows[i]:.12g}, expected 1 within '
+                            f'{STOCHASTIC_TOL:g} (rows must be stochastic)')
+    linked = set(edges) | {(j, i) for i, j in edges}
+    unlinked = [(i, j) for i, j in np.argwhere(W > 0)
+                if i != j and (i + 1, j + 1) not in linked]
+    if unlinked:
+        i, j = unlinked[0]
+        raise ScenarioError(field, f'positive weight {W[i, j]:g} at row {i + 1}, column '
+                            f'{j + 1} but sensors {i + 1} and {j + 1} are not linked '
+                            'by an edge')
+    # j sends to i when l_ij > 0; the network works only if every sensor hears every other.
+    arcs = [(j + 1, i + 1) for i, j in np.argwhere(W > 0) if i != j]
+    deaf = sorted(set(range(1, N + 1)) - set(_directed_reach(N, arcs)))
+    mute = sorted(set(range(1, N + 1)) - set(_directed_reach(N, [(b, a) for a, b in arcs])))
+    if deaf:
+        raise ScenarioError(field, 'the positive weights do not form a strongly connected '
+                            f'network: {_ids(deaf)} never receive information from sensor 1')
+    if mute:
+        raise ScenarioError(field, 'the positive weights do not form a strongly connected '
+                            f'network: sensor 1 never receives information from {_ids(mute)}')
+    warnings = []
+    columns = W.sum(axis=0)
+    off = [j for j in range(N) if abs(columns[j] - 1.0) > STOCHASTIC_TOL]
+    if off:
+        sums = ', '.join(f'column {j + 1} sums to {columns[j]:.6g}' for j in off)
+        warnings.append(f'{field}: not doubly stochastic ({sums}); {_THEORY_NOTE}')
+    zeros = [i + 1 for i in range(N) if W[i, i] == 0.0]
+    if zeros:
+        warnings.append(f'{field}: zero diagonal weight for {_ids(zeros)}; {_THEORY_NOTE}')
+    return W, 'explicit', tuple(warnings)
+
+
+def _directed_reach(N, arcs, start=1):
+    out = {k: [] for k in range(1, N + 1)}
+    for a, b in arcs:
+        out[a].append(b)
+    seen = {start}
+    stack = [start]
+    while stack:
+        for b in out[stack.pop()]:
+            if b not in seen:
+                seen.add(b)
+                stack.append(b)
+    return seen
+
+
+def _ids(ids):
+    word = 'sensor' if len(ids) == 1 else 'sensors'
+    return f'{word} ' + ', '.join(str(i) for i in ids)
+
+
+def _check_keys(mapping, path, required, optional=()):
+    allowed = tuple(required) + tuple(optional)
+    if not isinstance(mapping, Mapping):
+        raise ScenarioError(path, f'expected a mapping with keys {", ".join(required)}, got '
+                            f'{_describe(mapping)}')
+    for key in mapping:
+        if key not in allowed:
+            text = str(key)
+            close = difflib.get_close_matches(text, allowed, n=1)
+            hint = f' (did you mean {close[0]!r}?)' if close else ''
+            raise ScenarioError(_join(path, text), f'unknown key {text!r}{hint}; allowed '
+                                f'keys here: {", ".join(allowed)}')
+    for key in required:
+        if key not in mapping:
+            raise ScenarioError(_join(path, key), 'missing required field')
+
+
+def _join(path, key):
+    return f'{path}.{key}' if path else key
+
+
+def _describe(value):
+    """Say what a bad value is, briefly, in YAML terms."""
+    if value is None:
+        return 'null (an empty value)'
+    if isinstance(value, (bool, np.bool_)):
+        return f'bool {str(bool(value)).lower()}'
+    if isinstance(value, str):
+        text = value if len(value) <= 40 else value[:37] + '...'
+        return f'string {text!r}'
+    if isinstance(value, Mapping):
+        return 'a mapping'
+    if isinstance(value, (list, tuple)):
+        text = repr(list(value))
+        text = text if len(text) <= 40 else text[:37] + '...'
+        return f'list {text}'
+    text = repr(value)
+    text = text if len(text) <= 40 else text[:37] + '...'
+    return f'{type(value).__name__} {text}'
+
+
+def _plain(value):
+    """Turn numpy arrays from programmatic callers into lists, like YAML gives."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value
+
+
+def _is_number(value):
+    return (isinstance(value, (int, float, np.integer, np.floating))
+            and not isinstance(value, (bool, np.bool_)))
+
+
+def _number(value, field, where=''):
+    if not _is_number(value):
+        raise ScenarioError(field, f'{where}expected a number, got {_describe(value)}')
+    try:
+        x = float(value)
+    except OverflowError:
+        x = math.inf
+    if not math.isfinite(x):
+        raise ScenarioError(field, f'{where}must be finite, got {value}')
+    return x
+
+
+def _string(value, field):
+    if not isinstance(value, str):
+        raise ScenarioError(field, f'expected a string, got {_describe(value)}')
+    return value
+
+
+def _integer(value, field, minimum):
+    if not _is_number(value):
+        raise ScenarioError(field, f'expected an integer >= {minimum}, got {_describe(value)}')
+    if isinstance(value, (float, np.floating)):
+        if not float(value).is_integer():
+            raise ScenarioError(field, f'expected an integer >= {minimum}, got {float(value):g}')
+    value = int(value)
+    if value < minimum:
+        raise ScenarioError(field, f'must be >= {minimum}, got {value}')
+    return value
+
+
+def _vector(value, field):
+    value = _plain(value)
+    if not isinstance(value, (list, tuple)):
+        raise ScenarioError(field, f'expected a list of numbers, got {_describe(value)}')
+    if not value:
+        raise ScenarioError(field, 'expected a list of numbers, got an empty list')
+    return _frozen([_number(x, field, f'entry {k}: ') for k, x in enumerate(value, start=1)])
+
+
+def _matrix(value, field, expected='a matrix (a list of rows)'):
+    value = _plain(value)
+    if not isinstance(value, (list, tuple)):
+        raise ScenarioError(field, f'expected {expected}, got {_describe(value)}')
+    if not value:
+        raise ScenarioError(field, f'expected {expected}, got an empty list')
+    rows = []
+    for r, row in enumerate(value, start=1):
+        if not isinstance(row, (list, tuple)):
+            hint = ' (write a matrix as a list of rows, e.g. [[1.0]])' if r == 1 else ''
+            raise ScenarioError(field, f'row {r}: expected a list of numbers, got '
+                                f'{_describe(row)}{hint}')
+        if not row:
+            raise ScenarioError(field, f'row {r} is empty')
+        if len(row) != len(value[0]):
+            raise ScenarioError(field, f'ragged matrix: row 1 has {len(value[0])} entries but '
+                                f'row {r} has {len(row)}')
+        rows.append([_number(x, field, f'row {r}, column {c}: ')
+                     for c, x in enumerate(row, start=1)])
+    return _frozen(rows)
+
+
+def _covariance(value, field, size, why):
+    """Read a size x size symmetric positive definite matrix, with the short forms."""
+    value = _plain(value)
+    if isinstance(value, Mapping):
+        _check_keys(value, field, ('diag',))
+        diag = _vector(value['diag'], f'{field}.diag')
+        if diag.shape != (size,):
+            raise ScenarioError(f'{field}.diag', f'expected {size} entries, got '
+                                f'{diag.shape[0]} {why}')
+        A = _frozen(np.diag(diag))
+    elif _is_number(value):
+        A = _frozen(_number(value, field) * np.eye(size))
+    else:
+        A = _matrix(value, field, 'a matrix (a list of rows), a number s meaning s * I, '
+                    'or {diag: [...]}')
+    if A.shape != (size, size):
+        raise ScenarioError(field, f'expected shape ({size}, {size}), got {A.shape} {why}')
+    scale = max(1.0, float(np.max(np.abs(A))))
+    gap = np.abs(A - A.T)
+    if gap.max() > SYMMETRY_RTOL * scale:
+        i, j = np.unravel_index(np.argmax(gap), gap.shape)
+        raise ScenarioError(field, f'not symmetric: row {i + 1}, column {j + 1} is '
+                            f'{A[i, j]:.12g} but row {j + 1}, column {i + 1} is '
+                            f'{A[j, i]:.12g} (tolerance {SYMMETRY_RTOL * scale:.3g})')
+    try:
+        np.linalg.cholesky(A)
+    except np.linalg.LinAlgError:
+        smallest = float(np.linalg.eigvalsh(A).min())
+        raise ScenarioError(field, 'not positive definite (smallest eigenvalue '
+                            f'{smallest:.6g})') from None
+    return A

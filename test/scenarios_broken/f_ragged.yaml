@@ -1,0 +1,17 @@
+# Broken: the rows of F have different lengths.
+name: broken2d
+model:
+  F: [[1.0, 1.0], [1.0]]
+  Q: [[1.0, 0.0], [0.0, 1.0]]
+  Q_nominal: [[2.0, 0.0], [0.0, 2.0]]
+initial:
+  x0: [0.0, 0.0]
+  P0: [[4.0, 0.0], [0.0, 4.0]]
+sensors:
+  - {H: [[1.0, 0.0]], R: [[1.0]], R_nominal: [[1.0]]}
+  - {H: [[1.0, 0.0]], R: [[1.0]], R_nominal: [[1.0]]}
+  - {H: [[0.0, 1.0]], R: [[0.1]], R_nominal: [[0.11]]}
+topology:
+  edges: [[1, 2], [2, 3]]
+  weights: metropolis
+consensus_rounds: 2

@@ -1,0 +1,2 @@
+# Broken: the document is a list, not a mapping.
+- name: broken

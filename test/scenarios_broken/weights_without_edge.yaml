@@ -1,0 +1,17 @@
+# Broken: sensors 1 and 3 get a weight but have no edge.
+name: broken
+model:
+  F: [[1.0]]
+  Q: [[1.0]]
+  Q_nominal: [[2.0]]
+initial:
+  x0: [0.0]
+  P0: [[4.0]]
+sensors:
+  - {H: [[1.0]], R: [[1.0]], R_nominal: [[1.0]]}
+  - {H: [[1.0]], R: [[1.0]], R_nominal: [[1.0]]}
+  - {H: [[1.0]], R: [[0.1]], R_nominal: [[0.11]]}
+topology:
+  edges: [[1, 2], [2, 3]]
+  weights: [[0.5, 0.3, 0.2], [0.3, 0.4, 0.3], [0.2, 0.3, 0.5]]
+consensus_rounds: 2
