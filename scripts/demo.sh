@@ -5,5 +5,5 @@
 source "$(dirname "$0")/env.sh"
 cd "$CMDF_ROOT"
 mkdir -p out
-exec cmdf-launch config/scenarios/case5.yaml --steps 100 --seed 1 \
+exec cmdf-launch config/scenarios/cv2d.yaml --steps 100 --seed 1 \
     --record out/demo_record.jsonl --plot out/demo_traces.png "$@"

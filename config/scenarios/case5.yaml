@@ -10,7 +10,10 @@ description: >-
   five sensors with Metropolis weights. The paper's topology is only a figure;
   the tree 1-2, 2-4, 3-4, 4-5 is one of three graphs that reproduce every
   transition the text states, and the simplest.
-steps: 50
+  steps is 30, not more, on purpose: with F = 2 the truth grows like 2^k, and
+  beyond about 40 steps the float64 rounding of x_k exceeds the measurement
+  noise, so simulated errors would no longer follow Sigma^t.
+steps: 30
 model:
   F: [[2.0]]
   Q: [[10.0]]
