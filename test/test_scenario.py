@@ -135,7 +135,8 @@ def test_example1_matches_the_paper():
 ])
 def test_section_vi_cases(name, Q_nominal, R_nominal, L):
     s = load_scenario(SCENARIOS / f'{name}.yaml')
-    assert (s.N, s.n, s.L, s.steps) == (5, 1, L, 50)
+    # case5 runs 30 steps by default: F = 2 outgrows float64 resolution beyond ~40.
+    assert (s.N, s.n, s.L, s.steps) == (5, 1, L, 30 if name == 'case5' else 50)
     assert (s.F[0, 0], s.Q[0, 0], s.P0[0, 0], s.x0[0]) == (2.0, 10.0, 20.0, 0.0)
     assert s.Q_nominal[0, 0] == Q_nominal
     assert [x.H[0, 0] for x in s.sensors] == [1.0] * 5
