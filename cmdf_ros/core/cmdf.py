@@ -111,6 +111,12 @@ class SensorFilter:
     def begin_step(self, y):
         """Predict, then return the round-0 pair (U^(0)_i, V^(0)_i) for measurement y."""
         s = self.scenario
+        y = np.asarray(y, dtype=float)
+        if y.shape != (self.sensor.m,):
+            raise ValueError(f'sensor {self.sensor_id}: measurement must have shape '
+                             f'({self.sensor.m},), got {y.shape}')
+        if not np.all(np.isfinite(y)):
+            raise ValueError(f'sensor {self.sensor_id}: measurement is not finite: {y}')
         self._prior = predict(s.F, s.Q_nominal, self.x, self.P)
         return local_information(self.sensor.H, self.sensor.R_nominal, y, s.N)
 
