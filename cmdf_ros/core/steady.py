@@ -63,8 +63,10 @@ def unobservable_modes(F, Phi, unstable_only=True, tol=1e-9):
             continue
         M = np.vstack([lam * np.eye(n) - F, Phi.astype(complex)])
         sv = np.linalg.svd(M, compute_uv=False)
-        if sv.min() <= tol * scale:
-            modes.append(complex(lam))
+        lam = complex(lam)
+        # A repeated eigenvalue is one mode of the message, not one per multiplicity.
+        if sv.min() <= tol * scale and all(abs(lam - m) > 1e-9 * scale for m in modes):
+            modes.append(lam)
     return modes
 
 
@@ -121,9 +123,7 @@ def assumption4_problems(scenario, L=None):
         modes = unobservable_modes(scenario.F, terms.phi_f[i])
         if modes:
             shown = ', '.join(f'{m.real:g}' if abs(m.imag) < 1e-12 else f'{m:g}' for m in modes)
-            problems.append(
-                f'sensor {i + 1} at L={terms.L}: (F, H~) is not detectable (mode(s) {shown} of F '
-                f'with |lambda| >= 1 are not seen by the sensors it fuses)')
+            problems.append(f'sensor {i + 1} at L={terms.L}: mode {shown} of F unseen')
     return problems
 
 
@@ -136,7 +136,10 @@ def steady_state(scenario, L=None):
     """
     problems = assumption4_problems(scenario, L)
     if problems:
-        raise NotStabilisableError('no stabilising solution: ' + '; '.join(problems))
+        raise NotStabilisableError(
+            'no stabilising solution (Assumption 4 fails: (F, H~) is not detectable, a mode of F '
+            'with |lambda| >= 1 is not seen by the measurements a sensor fuses): '
+            + '; '.join(problems))
     terms = phi_terms(scenario, L)
     F, Q, Qu = scenario.F, scenario.Q, scenario.Q_nominal
     N, n = scenario.N, scenario.n

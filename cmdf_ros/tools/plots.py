@@ -1,0 +1,117 @@
+"""
+Figures of cmdf-analyze: the paper's L sweeps (Cases 1-4) and the k recursions (Case 5).
+
+matplotlib is imported inside the functions, and only its object-oriented API with the Agg
+canvas is used (no pyplot, no global backend switch): importing this module costs nothing,
+the CLI starts fast when no plot is asked for, and it works without a display.
+"""
+
+# Mathtext symbols of the paper, keyed by the JSON names of cmdf-analyze.
+SYMBOLS = {
+    'sigma': r'\Sigma_{%s,k|k}',
+    'sigma_f': r'\Sigma^f_{%s,k|k}',
+    'sigma_t': r'\Sigma^t_{%s,k|k}',
+    'r_ts': r'R^{ts}_{%s,k|k}',
+    'phi': r'\Phi_{%s,k}',
+    'phi_f': r'\Phi^f_{%s,k}',
+    'phi_t': r'\Phi^t_{%s,k}',
+    'phi_ts': r'\Phi^{ts}_{%s,k}',
+}
+
+# One colour per quantity, shared by the panels and the dashed steady-state levels.
+_STYLE = {
+    'sigma': dict(color='tab:blue', marker='o'),
+    'sigma_f': dict(color='tab:orange', marker='s'),
+    'sigma_t': dict(color='tab:green', marker='^'),
+    'r_ts': dict(color='tab:gray', marker='x', linestyle=':'),
+    'phi': dict(color='tab:blue', marker='o'),
+    'phi_f': dict(color='tab:orange', marker='s'),
+    'phi_t': dict(color='tab:green', marker='^'),
+    'phi_ts': dict(color='tab:red', marker='d', linestyle='--'),
+}
+
+
+def label(name, sensor, trace):
+    """Return the mathtext legend label of one sensor's quantity, e.g. for Sigma^f of sensor 1."""
+    symbol = SYMBOLS[name] % sensor
+    return f'$\\mathrm{{Tr}}({symbol})$' if trace else f'${symbol}$'
+
+
+def _figure(width, height):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), layout='constrained')
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path):
+    # dpi fixed so the files are the same size on every machine.
+    fig.savefig(path, dpi=120)
+
+
+def plot_sweep(path, L_values, series, scenario, sensor, trace):
+    """
+    Write the two-panel figure of one-step indices and Phi terms against L.
+
+    `series` maps the names of SYMBOLS to sequences (one value per L, traces when `trace`);
+    the left panel shows Sigma, Sigma^f, Sigma^t and R^ts (a covariance, same units), the right
+    panel the four Phi terms, with a zero line since the sign of Phi^ts is what the paper's
+    theorems turn on.
+    """
+    fig = _figure(11.0, 4.4)
+    left, right = fig.subplots(1, 2)
+    for name in ('sigma', 'sigma_f', 'sigma_t', 'r_ts'):
+        left.plot(L_values, series[name], label=label(name, sensor, trace),
+                  markersize=4, **_STYLE[name])
+    for name in ('phi', 'phi_f', 'phi_t', 'phi_ts'):
+        right.plot(L_values, series[name], label=label(name, sensor, trace),
+                   markersize=4, **_STYLE[name])
+    right.axhline(0.0, color='black', linewidth=0.6)
+    what = 'trace' if trace else 'value'
+    left.set_title('one-step indices (Assumption 1)')
+    right.set_title('consensus information terms')
+    for ax in (left, right):
+        ax.set_xlabel('fusion step $L$')
+        ax.set_ylabel(what)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize='small')
+        ax.xaxis.get_major_locator().set_params(integer=True)
+    fig.suptitle(f'{scenario}: sensor {sensor}, indices against the fusion step $L$')
+    _save(fig, path)
+
+
+def plot_k(path, k_values, sensors, scenario, L, trace):
+    """
+    Write the traces of the three posterior indices against k, one panel per sensor.
+
+    `sensors` is a list of dicts with 'id', 'sigma', 'sigma_f', 'sigma_t' (sequences over k)
+    and optionally 'steady' (a dict of the same three names to one level each, drawn dashed).
+    """
+    import math
+
+    count = len(sensors)
+    ncols = min(count, 3)
+    nrows = math.ceil(count / ncols)
+    fig = _figure(4.2 * ncols, 3.2 * nrows + 0.5)
+    axes = fig.subplots(nrows, ncols, squeeze=False)
+    for ax, entry in zip(axes.flat, sensors):
+        sid = entry['id']
+        for name in ('sigma', 'sigma_f', 'sigma_t'):
+            style = dict(_STYLE[name])
+            style['marker'] = None
+            ax.plot(k_values, entry[name], label=label(name, sid, trace), **style)
+            level = (entry.get('steady') or {}).get(name)
+            if level is not None:
+                ax.axhline(level, color=style['color'], linestyle='--', linewidth=0.9)
+        ax.set_title(f'sensor {sid}')
+        ax.set_xlabel('time step $k$')
+        ax.set_ylabel('trace' if trace else 'value')
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize='small')
+    for ax in list(axes.flat)[count:]:
+        ax.set_visible(False)
+    note = ' (dashed: steady states)' if any(e.get('steady') for e in sensors) else ''
+    fig.suptitle(f'{scenario}: indices against $k$ at $L={L}${note}')
+    _save(fig, path)
