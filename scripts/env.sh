@@ -27,3 +27,6 @@ export AMENT_PREFIX_PATH="$CMDF_VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export ROS_LOG_DIR=${ROS_LOG_DIR:-$CMDF_ROOT/log/ros}
 mkdir -p "$ROS_LOG_DIR"
+# The matrices here are tiny: a threaded BLAS only adds contention (11 ms instead of 19 us
+# per small solve was measured under load), all the more with one process per sensor.
+export OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1} OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
