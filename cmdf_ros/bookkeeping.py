@@ -1,0 +1,483 @@
+"""
+Protocol state of the cmdf_ros nodes, as plain classes that never touch rclpy.
+
+- `ConsensusDriver`: one sensor's steps and consensus rounds. It buffers consensus messages per
+  (step, round), mixes round m + 1 only when every in-neighbour's round-m pair is in, keeps
+  early messages of later rounds and steps, queues measurements that arrive while a step is
+  still running, and counts everything unusual in `Counters`.
+- `EndpointBarrier` and `ReadyFlags`: the start barrier (matched DDS endpoints, latched flags).
+- `StepCollector` (the plant's lockstep) and `StepAssembler` (the monitor's per-step join).
+- `ErrorStats`, `RateMeter`, `verdict`: what the monitor reports.
+
+The nodes only decode messages, feed these classes and publish what they hand back, so the
+whole protocol can be driven and tested without ROS.
+"""
+
+from collections import deque
+import time
+
+import numpy as np
+
+COUNTER_NAMES = ('rounds', 'dropped', 'duplicate', 'stale', 'future', 'mixed', 'foreign',
+                 'malformed', 'degraded')
+"""
+Per-sensor protocol counters, in the order of the ``counters`` segment of an estimate.
+
+rounds: consensus rounds mixed. dropped: in-neighbour messages (or measurements) that never
+came, replaced at the round deadline. duplicate: a second message for the same (step, round,
+sender). stale: a message for a round (or a measurement for a step) already done. future:
+messages that came early for a later round or step and were buffered (normal, not a fault).
+mixed: a round whose buffered pairs carried another (step, round) than the one being mixed
+(refused; impossible unless the buffering is broken). foreign: a sender that is not an
+in-neighbour, a round >= L, or a step implausibly far ahead. malformed: messages that failed
+to decode. degraded: rounds completed at the deadline without every in-neighbour.
+"""
+
+FAULT_COUNTERS = tuple(c for c in COUNTER_NAMES if c not in ('rounds', 'future'))
+"""The counters that stay zero in normal operation."""
+
+OK, WARN, ERROR = 0, 1, 2
+"""Diagnostic levels, as in diagnostic_msgs/DiagnosticStatus."""
+
+
+class Counters:
+    """Named event counts (`COUNTER_NAMES`)."""
+
+    def __init__(self):
+        """Start every count at zero."""
+        self._counts = dict.fromkeys(COUNTER_NAMES, 0)
+
+    def inc(self, name, amount=1):
+        """Add `amount` to the count `name`."""
+        self._counts[name] += amount
+
+    def __getitem__(self, name):
+        """Return the count `name`."""
+        return self._counts[name]
+
+    def as_dict(self):
+        """Return a copy of every count."""
+        return dict(self._counts)
+
+    def faults(self):
+        """Return {name: count} of the fault counters that are not zero."""
+        return {c: self._counts[c] for c in FAULT_COUNTERS if self._counts[c]}
+
+
+class ConsensusDriver:
+    """
+    Sequence one sensor through its steps: predict, L consensus rounds, correct.
+
+    `filt` has the interface of core.cmdf.SensorFilter (begin_step, mix_round, finish,
+    neighbours, sensor_id). The driver calls ``send_round(step, rnd, (U, V))`` for rounds
+    0..L-1 and ``send_estimate(step, x, P, counters)`` after the correction; both are called
+    from inside `on_measurement`, `on_round` or `check_deadline`, in order.
+
+    ``deadline`` > 0 (seconds, measured by ``clock``) lets `check_deadline` complete a round
+    whose messages are overdue, using the sensor's own pair in place of each missing one (the
+    missing weight moves to the sensor itself, so the weights still sum to 1); 0 waits forever.
+    """
+
+    def __init__(self, filt, L, send_round, send_estimate, deadline=0.0,
+                 clock=time.monotonic, max_ahead=64):
+        """Start idle, before step 1."""
+        self.filt = filt
+        self.sensor_id = filt.sensor_id
+        self.L = int(L)
+        self.neighbours = tuple(filt.neighbours)
+        self._neighbour_set = frozenset(self.neighbours)
+        self._send_round = send_round
+        self._send_estimate = send_estimate
+        self.deadline = float(deadline)
+        self._clock = clock
+        self.max_ahead = int(max_ahead)
+        self.counters = Counters()
+        self.step = 0             # step being run, or the last one finished
+        self.rnd = 0              # the round whose pairs are being collected
+        self.busy = False
+        self.finished = 0         # last step whose estimate was sent
+        self._queued = 0          # last step whose measurement was accepted
+        self._own = None
+        self._round_started = 0.0
+        self._pending = {}        # (step, rnd) -> {sender: (step, rnd, pair)}
+        self._measurements = deque()
+
+    @property
+    def collecting(self):
+        """Return the (step, round) whose messages are awaited next."""
+        return (self.step, self.rnd) if self.busy else (self.finished + 1, 0)
+
+    def buffered(self):
+        """Return the number of buffered consensus messages."""
+        return sum(len(slot) for slot in self._pending.values())
+
+    def on_measurement(self, step, y):
+        """Accept y of `step`; start it now, or queue it behind the running step."""
+        if step <= self._queued:
+            self.counters.inc('stale')
+            return
+        if step > self._queued + 1 and self._queued > 0:
+            # A measurement never arrived; the steps in between are skipped.
+            self.counters.inc('dropped', step - self._queued - 1)
+        self._queued = step
+        self._measurements.append((step, y))
+        self._pump()
+
+    def on_round(self, step, rnd, sender, pair):
+        """Accept in-neighbour `sender`'s round-`rnd` pair of `step`."""
+        if sender not in self._neighbour_set or not 0 <= rnd < self.L:
+            self.counters.inc('foreign')
+            return
+        key = (step, rnd)
+        current = self.collecting
+        if key < current:
+            self.counters.inc('stale')
+            return
+        if step > current[0] + self.max_ahead:
+            self.counters.inc('foreign')
+            return
+        slot = self._pending.setdefault(key, {})
+        if sender in slot:
+            self.counters.inc('duplicate')
+            return
+        slot[sender] = (step, rnd, pair)
+        if key != current or not self.busy:
+            self.counters.inc('future')
+            return
+        if len(slot) == len(self.neighbours):
+            self._pump()
+
+    def check_deadline(self, now=None):
+        """Complete the running round if it is overdue; return True if it did."""
+        if not (self.busy and self.deadline > 0 and self.rnd < self.L):
+            return False
+        now = self._clock() if now is None else now
+        if now - self._round_started <= self.deadline:
+            return False
+        key = (self.step, self.rnd)
+        slot = self._pending.pop(key, {})
+        missing = [j for j in self.neighbours if j not in slot]
+        self.counters.inc('dropped', len(missing))
+        self.counters.inc('degraded')
+        for j in missing:
+            slot[j] = (key[0], key[1], self._own)
+        self._mix(key, slot)
+        self._pump()
+        return True
+
+    # The state machine ------------------------------------------------------------------
+
+    def _pump(self):
+        """Run everything that can run now: rounds whose inputs are complete, queued steps."""
+        while True:
+            if not self.busy:
+                if not self._measurements:
+                    return
+                self._begin(*self._measurements.popleft())
+                continue
+            if self.rnd == self.L:
+                self._finish()
+                continue
+            key = (self.step, self.rnd)
+            slot = self._pending.get(key)
+            if slot is None or len(slot) < len(self.neighbours):
+                return
+            del self._pending[key]
+            if not self._mix(key, slot):
+                return
+
+    def _begin(self, step, y):
+        self.step = step
+        self.rnd = 0
+        self.busy = True
+        self._own = self.filt.begin_step(y)
+        self._round_started = self._clock()
+        if self.L > 0:
+            self._send_round(step, 0, self._own)
+
+    def _mix(self, key, slot):
+        """Mix the round `key` from `slot`; refuse (and count) pairs tagged with other rounds."""
+        if any((s, r) != key for s, r, _ in slot.values()):
+            self.counters.inc('mixed')
+            return False
+        received = {j: pair for j, (_, _, pair) in slot.items()}
+        received[self.sensor_id] = self._own
+        self._own = self.filt.mix_round(received)
+        self.rnd += 1
+        self.counters.inc('rounds')
+        self._round_started = self._clock()
+        if self.rnd < self.L:
+            self._send_round(self.step, self.rnd, self._own)
+        return True
+
+    def _finish(self):
+        x, P = self.filt.finish(*self._own)
+        self.busy = False
+        self.finished = self.step
+        self._own = None
+        self._send_estimate(self.step, x, P, self.counters.as_dict())
+
+
+class EndpointBarrier:
+    """
+    The start barrier over matched DDS endpoints.
+
+    Each expectation is a description, a callable returning the current matched count (e.g.
+    ``pub.get_subscription_count``) and the count required.
+    """
+
+    def __init__(self):
+        """Start with no expectations (an empty barrier is ready)."""
+        self._checks = []
+
+    def expect(self, description, count, required):
+        """Require count() >= required for the endpoint `description`."""
+        self._checks.append((description, count, int(required)))
+
+    def missing(self):
+        """Return 'description (have/need)' for every endpoint not yet matched."""
+        out = []
+        for description, count, required in self._checks:
+            have = count()
+            if have < required:
+                out.append(f'{description} ({have}/{required})')
+        return out
+
+    def ready(self):
+        """Tell whether every endpoint is matched."""
+        return all(count() >= required for _, count, required in self._checks)
+
+
+class ReadyFlags:
+    """The ready flags the plant waits for: one per sensor id, and the monitor's."""
+
+    def __init__(self, sensor_ids, monitor=True):
+        """Expect the given sensor ids, and the monitor when `monitor`."""
+        self._expected = {('sensor', int(i)) for i in sensor_ids}
+        if monitor:
+            self._expected.add(('monitor', 0))
+        self._seen = set()
+
+    def add(self, role, sender):
+        """Record a flag ('sensor', id) or ('monitor', 0); return True if it was new."""
+        key = (role, int(sender))
+        if key not in self._expected or key in self._seen:
+            return False
+        self._seen.add(key)
+        return True
+
+    def complete(self):
+        """Tell whether every expected flag is in."""
+        return self._seen == self._expected
+
+    def missing(self):
+        """Return the names of the flags still missing, e.g. ['monitor', 'sensor 3']."""
+        return sorted(role if role == 'monitor' else f'{role} {i}'
+                      for role, i in self._expected - self._seen)
+
+
+class StepCollector:
+    """Which senders have reported which steps (the plant's lockstep)."""
+
+    def __init__(self, ids):
+        """Expect every id in `ids` at every step."""
+        self.ids = frozenset(int(i) for i in ids)
+        self._seen = {}
+
+    def add(self, step, sender):
+        """Record `sender` at `step`; return True exactly when this completes the step."""
+        if sender not in self.ids:
+            return False
+        got = self._seen.setdefault(step, set())
+        if sender in got:
+            return False
+        got.add(sender)
+        return len(got) == len(self.ids)
+
+    def complete(self, step):
+        """Tell whether every id has reported `step`."""
+        return len(self._seen.get(step, ())) == len(self.ids)
+
+    def missing(self, step):
+        """Return the ids that have not reported `step`, ascending."""
+        return sorted(self.ids - self._seen.get(step, set()))
+
+    def forget_through(self, step):
+        """Drop the records of every step <= `step`."""
+        for k in [k for k in self._seen if k <= step]:
+            del self._seen[k]
+
+
+class StepAssembler:
+    """
+    Join the truth and every sensor's estimate of each step, in step order (the monitor).
+
+    A step is handed out when it is complete, or, with a timeout, when it has waited longer
+    than the timeout since its first estimate arrived (then with the missing parts absent).
+    The truth does not start the clock: in rate mode the plant may run far ahead of the
+    sensors, and a step is late only when some sensor has reported it and another has not.
+    """
+
+    def __init__(self, ids):
+        """Expect estimates from every id in `ids`."""
+        self.ids = tuple(sorted(int(i) for i in ids))
+        self.next_step = 1
+        self._truth = {}
+        self._estimates = {}
+        self._first = {}
+
+    def _touch(self, step, now):
+        self._first.setdefault(step, now)
+
+    def add_truth(self, step, truth, now):
+        """Store the truth of `step`; return 'ok', 'stale' or 'duplicate'."""
+        if step < self.next_step:
+            return 'stale'
+        if step in self._truth:
+            return 'duplicate'
+        self._truth[step] = truth
+        return 'ok'
+
+    def add_estimate(self, step, sender, estimate, now):
+        """Store a sensor's estimate of `step`; return 'ok', 'stale', 'duplicate', 'foreign'."""
+        if sender not in self.ids:
+            return 'foreign'
+        if step < self.next_step:
+            return 'stale'
+        got = self._estimates.setdefault(step, {})
+        if sender in got:
+            return 'duplicate'
+        got[sender] = estimate
+        self._touch(step, now)
+        return 'ok'
+
+    def pending_steps(self):
+        """Return the steps with some estimate in, not yet handed out, ascending."""
+        return sorted(self._first)
+
+    def has_truth(self, step):
+        """Tell whether the truth of `step` is in and the step not yet handed out."""
+        return step in self._truth
+
+    def pop_ready(self, now=None, timeout=None):
+        """Return [(step, truth or None, {sender: estimate})] ready in order, and forget them."""
+        out = []
+        while True:
+            k = self.next_step
+            ests = self._estimates.get(k, {})
+            complete = k in self._truth and len(ests) == len(self.ids)
+            # Overdue when the oldest part waiting (of k or of a later step) is too old, so
+            # that a step whose parts all went missing does not block the ones after it.
+            overdue = (timeout is not None and now is not None and bool(self._first)
+                       and now - min(self._first.values()) > timeout)
+            if not complete and not overdue:
+                return out
+            out.append((k, self._truth.pop(k, None), self._estimates.pop(k, {})))
+            self._first.pop(k, None)
+            self.next_step += 1
+
+
+class ErrorStats:
+    """
+    Running error statistics of N sensors at once: MSE, NEES and empirical error covariance.
+
+    Batched over the sensors so that the monitor pays one numpy call per step, not N.
+    """
+
+    def __init__(self, N, n):
+        """Start empty for N sensors of state size n."""
+        self.count = np.zeros(N, dtype=int)
+        self._sum_sq = np.zeros(N)
+        self._sum_nees = np.zeros(N)
+        self._sum_nees_t = np.zeros(N)
+        self._outer = np.zeros((N, n, n))
+
+    def add(self, index, errors, sigma_f, sigma_t):
+        """
+        Add one step's errors e = x - x_hat of the sensors at 0-based `index` (M,).
+
+        errors (M, n), sigma_f and sigma_t (M, n, n); returns the squared norms |e|^2 (M,).
+        """
+        index = np.asarray(index, dtype=int)
+        e = np.asarray(errors, dtype=float)
+        sq = np.einsum('ma,ma->m', e, e)
+        nees = np.einsum('ma,ma->m', e, np.linalg.solve(sigma_f, e[..., None])[..., 0])
+        nees_t = np.einsum('ma,ma->m', e, np.linalg.solve(sigma_t, e[..., None])[..., 0])
+        self.count[index] += 1
+        self._sum_sq[index] += sq
+        self._sum_nees[index] += nees
+        self._sum_nees_t[index] += nees_t
+        self._outer[index] += np.einsum('ma,mb->mab', e, e)
+        return sq
+
+    def _mean(self, total):
+        with np.errstate(invalid='ignore', divide='ignore'):
+            return np.where(self.count > 0, total / np.maximum(self.count, 1), np.nan)
+
+    @property
+    def mse(self):
+        """Return the mean |e|^2 of each sensor over its steps so far (NaN before the first)."""
+        return self._mean(self._sum_sq)
+
+    @property
+    def nees(self):
+        """Return the mean NEES e^T (Sigma^f)^-1 e (n for a consistent filter), per sensor."""
+        return self._mean(self._sum_nees)
+
+    @property
+    def nees_t(self):
+        """Return the mean e^T (Sigma^t)^-1 e (n when Sigma^t is the true error covariance)."""
+        return self._mean(self._sum_nees_t)
+
+    @property
+    def empirical(self):
+        """Return the time-averaged e e^T of each sensor (N, n, n)."""
+        return self._mean(self._outer.reshape(len(self.count), -1).T).T.reshape(
+            self._outer.shape)
+
+
+class RateMeter:
+    """Events per second over a sliding window."""
+
+    def __init__(self, window=2.0):
+        """Average over the last `window` seconds."""
+        self.window = float(window)
+        self._times = deque()
+
+    def tick(self, now):
+        """Record one event at time `now`."""
+        self._times.append(now)
+        self._trim(now)
+
+    def _trim(self, now):
+        while self._times and now - self._times[0] > self.window:
+            self._times.popleft()
+
+    def rate(self, now):
+        """Return the events per second in the window ending at `now`."""
+        self._trim(now)
+        if len(self._times) < 2:
+            return 0.0
+        span = max(now - self._times[0], 1e-9)
+        return (len(self._times) - 1) / span
+
+
+def verdict(silent, sigma_f_error, sigma_f_rtol, overconfident, faults, relation=''):
+    """
+    Return (level, message) of one sensor for /diagnostics.
+
+    ERROR when silent or when its reported Sigma^f differs from the analytic one by more than
+    `sigma_f_rtol` (a consensus fault); WARN when the filter is overconfident (Sigma^t is not
+    <= Sigma^f) or degraded (protocol fault counters not zero); else OK.
+    """
+    if silent:
+        return ERROR, 'silent: no estimate within the timeout'
+    if sigma_f_error is not None and not sigma_f_error <= sigma_f_rtol:
+        return ERROR, (f'inconsistent: reported Sigma^f differs from the analytic one by '
+                       f'{sigma_f_error:.3g} (relative, tolerance {sigma_f_rtol:g})')
+    if faults:
+        shown = ', '.join(f'{k}={v}' for k, v in sorted(faults.items()))
+        return WARN, f'degraded: {shown}'
+    if overconfident:
+        return WARN, f'overconfident: Sigma^t is not <= Sigma^f ({relation})'
+    return OK, f'ok ({relation})' if relation else 'ok'

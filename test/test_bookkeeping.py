@@ -1,0 +1,293 @@
+"""The protocol classes of cmdf_ros.bookkeeping, driven without ROS."""
+
+import os
+
+from cmdf_ros import bookkeeping as bk
+from cmdf_ros.core.cmdf import run_network
+from cmdf_ros.core.cmdf import SensorFilter
+from cmdf_ros.core.scenario import load_scenario
+from cmdf_ros.core.simulate import simulate
+import numpy as np
+import pytest
+
+SCENARIOS = os.path.join(os.path.dirname(__file__), '..', 'config', 'scenarios')
+
+
+def _scenario(name, L=None):
+    s = load_scenario(os.path.join(SCENARIOS, f'{name}.yaml'))
+    return s if L is None else s.with_L(L)
+
+
+class Bus:
+    """An in-process network of ConsensusDrivers whose messages are delivered in random order."""
+
+    def __init__(self, scenario, seed, deadline=0.0, clock=None):
+        """Make one driver per sensor; every message goes into one pending pool."""
+        self.scenario = scenario
+        self.rng = np.random.default_rng(seed)
+        self.pool = []
+        self.estimates = {}
+        self.drivers = {}
+        for i in range(1, scenario.N + 1):
+            f = SensorFilter(scenario, i)
+            kwargs = {} if clock is None else {'clock': clock}
+            self.drivers[i] = bk.ConsensusDriver(
+                f, scenario.L, self._sender(i), self._estimator(i), deadline=deadline, **kwargs)
+        self.readers = {i: [j for j in self.drivers if i in self.drivers[j].neighbours]
+                        for i in self.drivers}
+
+    def _sender(self, i):
+        def send(step, rnd, pair):
+            for j in self.readers[i]:
+                self.pool.append((j, step, rnd, i, pair))
+        return send
+
+    def _estimator(self, i):
+        def estimate(step, x, P, counters):
+            self.estimates[(step, i)] = (x.copy(), P.copy(), counters)
+        return estimate
+
+    def deliver(self, count=None):
+        """Deliver pending messages in random order (all of them, or `count`)."""
+        done = 0
+        while self.pool and (count is None or done < count):
+            j, step, rnd, sender, pair = self.pool.pop(int(self.rng.integers(len(self.pool))))
+            self.drivers[j].on_round(step, rnd, sender, pair)
+            done += 1
+
+
+def _run_bus(scenario, measurements, seed, burst):
+    """Run every step through the bus; burst=True hands out all measurements at once."""
+    bus = Bus(scenario, seed)
+    N = scenario.N
+    if burst:
+        # Measurements of later steps arrive while earlier steps still run (rate mode).
+        for k, ys in enumerate(measurements, start=1):
+            for i in bus.rng.permutation(N) + 1:
+                bus.drivers[int(i)].on_measurement(k, ys[int(i) - 1])
+                bus.deliver(count=3)
+        bus.deliver()
+    else:
+        for k, ys in enumerate(measurements, start=1):
+            for i in bus.rng.permutation(N) + 1:
+                bus.drivers[int(i)].on_measurement(k, ys[int(i) - 1])
+                bus.deliver(count=2)
+            bus.deliver()
+    return bus
+
+
+@pytest.mark.parametrize('name, L', [('case5', 5), ('cv2d', 3), ('cv2d', 0), ('example1', 2)])
+@pytest.mark.parametrize('burst', [False, True])
+def test_random_delivery_order_matches_core_runner(name, L, burst):
+    """Whatever order the messages come in, every estimate equals run_network bit for bit."""
+    s = _scenario(name, L)
+    _, meas = simulate(s, 15, seed=3)
+    x_ref, P_ref = run_network(s, meas)
+    bus = _run_bus(s, meas, seed=11, burst=burst)
+    for k in range(1, 16):
+        for i in range(1, s.N + 1):
+            x, P, _ = bus.estimates[(k, i)]
+            assert np.array_equal(x, x_ref[k - 1, i - 1])
+            assert np.array_equal(P, P_ref[k - 1, i - 1])
+    for d in bus.drivers.values():
+        assert d.counters.faults() == {}
+        assert d.counters['rounds'] == 15 * L
+        assert d.buffered() == 0
+    if L and burst:
+        assert sum(d.counters['future'] for d in bus.drivers.values()) > 0
+
+
+def _single(L=2):
+    """Return a driver for sensor 2 of example1 (neighbours 1 and 3) and its records."""
+    s = _scenario('example1', L)
+    sent, estimates = [], []
+    now = [0.0]
+    d = bk.ConsensusDriver(SensorFilter(s, 2), s.L,
+                           lambda step, rnd, pair: sent.append((step, rnd)),
+                           lambda step, x, P, c: estimates.append(step),
+                           deadline=1.0, clock=lambda: now[0])
+    return d, sent, estimates, now
+
+
+def _pair():
+    return (np.eye(1), np.ones(1))
+
+
+def test_rounds_wait_for_every_neighbour_and_are_never_mixed():
+    """Round m+1 is computed only when both neighbours' round-m pairs are in."""
+    d, sent, estimates, _ = _single()
+    d.on_measurement(1, np.array([0.5]))
+    assert sent == [(1, 0)]
+    d.on_round(1, 1, 1, _pair())          # neighbour 1 already in round 1: buffered
+    assert d.counters['future'] == 1 and sent == [(1, 0)]
+    d.on_round(1, 0, 1, _pair())
+    assert sent == [(1, 0)]               # still missing 3's round 0
+    d.on_round(1, 0, 3, _pair())
+    assert sent == [(1, 0), (1, 1)]
+    d.on_round(1, 1, 3, _pair())
+    assert estimates == [1] and d.collecting == (2, 0)
+    assert d.counters.faults() == {}
+
+
+def test_duplicate_stale_foreign_counted():
+    """Duplicates, messages for finished rounds, strangers and impossible rounds are counted."""
+    d, sent, _, _ = _single()
+    d.on_measurement(1, np.array([0.5]))
+    d.on_round(1, 0, 1, _pair())
+    d.on_round(1, 0, 1, _pair())
+    assert d.counters['duplicate'] == 1
+    d.on_round(1, 0, 3, _pair())
+    d.on_round(1, 0, 3, _pair())          # round 0 is done: stale
+    assert d.counters['stale'] == 1
+    d.on_round(1, 1, 5, _pair())          # not a neighbour
+    d.on_round(1, 2, 1, _pair())          # L = 2: round 2 is never sent
+    d.on_round(10 ** 6, 0, 1, _pair())    # implausibly far ahead
+    assert d.counters['foreign'] == 3
+    d.on_measurement(1, np.array([0.5]))  # the same step again
+    assert d.counters['stale'] == 2
+    assert sent == [(1, 0), (1, 1)]
+
+
+def test_measurements_queue_behind_the_running_step():
+    """A measurement of step k+1 that arrives during step k starts right after k finishes."""
+    d, sent, estimates, _ = _single(L=1)
+    d.on_measurement(1, np.array([0.5]))
+    d.on_measurement(2, np.array([0.7]))
+    assert sent == [(1, 0)]
+    d.on_round(2, 0, 1, _pair())          # a neighbour is already in step 2
+    d.on_round(1, 0, 1, _pair())
+    d.on_round(1, 0, 3, _pair())
+    assert estimates == [1] and sent == [(1, 0), (2, 0)]
+    d.on_round(2, 0, 3, _pair())
+    assert estimates == [1, 2]
+    d.on_measurement(5, np.array([0.1]))  # 3 and 4 never came
+    assert d.counters['dropped'] == 2
+
+
+def test_deadline_completes_a_round_without_the_late_neighbour():
+    """At the deadline the missing pair is replaced by the sensor's own; late ones are stale."""
+    d, sent, estimates, now = _single(L=1)
+    d.on_measurement(1, np.array([0.5]))
+    d.on_round(1, 0, 1, _pair())
+    now[0] = 0.5
+    assert not d.check_deadline()
+    now[0] = 1.5
+    assert d.check_deadline()
+    assert estimates == [1]
+    assert d.counters['dropped'] == 1 and d.counters['degraded'] == 1
+    d.on_round(1, 0, 3, _pair())
+    assert d.counters['stale'] == 1
+
+
+def test_deadline_weighting_equals_moving_the_weight_to_self():
+    """A degraded round is l_ii' = l_ii + l_ij of the missing j: still a convex combination."""
+    d, _, _, now = _single(L=1)
+    f = d.filt
+    d.on_measurement(1, np.array([0.5]))
+    own = d._own
+    U1, V1 = np.array([[3.0]]), np.array([2.0])
+    d.on_round(1, 0, 1, (U1, V1))
+    now[0] = 5.0
+    prior = f._prior
+    d.check_deadline()
+    w = f.weights
+    U = (w[2] + w[3]) * own[0] + w[1] * U1
+    V = (w[2] + w[3]) * own[1] + w[1] * V1
+    from cmdf_ros.core.cmdf import correct
+    x, P = correct(*prior, U, V)
+    assert np.allclose(f.x, x, rtol=1e-12) and np.allclose(f.P, P, rtol=1e-12)
+
+
+def test_endpoint_barrier_and_ready_flags():
+    """The barrier lists what is unmatched; the flags list who has not reported."""
+    counts = {'a': 0}
+    b = bk.EndpointBarrier()
+    b.expect('s1/consensus', lambda: counts['a'], 2)
+    assert not b.ready() and b.missing() == ['s1/consensus (0/2)']
+    counts['a'] = 2
+    assert b.ready() and b.missing() == []
+    assert bk.EndpointBarrier().ready()
+    flags = bk.ReadyFlags([1, 2], monitor=True)
+    assert flags.add('sensor', 1) and not flags.add('sensor', 1)
+    assert not flags.add('sensor', 7)
+    assert flags.missing() == ['monitor', 'sensor 2']
+    flags.add('sensor', 2)
+    flags.add('monitor', 0)
+    assert flags.complete()
+
+
+def test_step_collector():
+    """The plant's lockstep: True exactly once, when the last sensor of a step reports."""
+    c = bk.StepCollector([1, 2, 3])
+    assert not c.add(1, 1) and not c.add(1, 3) and not c.add(1, 3)
+    assert c.missing(1) == [2]
+    assert c.add(1, 2) and c.complete(1)
+    assert not c.add(1, 9)
+    c.forget_through(1)
+    assert not c.complete(1)
+
+
+def test_step_assembler_orders_and_times_out():
+    """Steps come out in order when complete, or with the missing parts absent when overdue."""
+    a = bk.StepAssembler([1, 2])
+    assert a.add_estimate(2, 1, 'e21', now=0.0) == 'ok'
+    assert a.add_truth(2, 't2', now=0.0) == 'ok'
+    assert a.add_estimate(2, 2, 'e22', now=0.0) == 'ok'
+    assert a.pop_ready(now=0.1, timeout=5.0) == []        # step 1 not there yet
+    assert a.add_truth(1, 't1', now=0.2) == 'ok'
+    assert a.add_estimate(1, 1, 'e11', now=0.2) == 'ok'
+    assert a.add_estimate(1, 1, 'again', now=0.2) == 'duplicate'
+    assert a.add_estimate(1, 3, 'x', now=0.2) == 'foreign'
+    assert a.pop_ready(now=1.0, timeout=5.0) == []
+    out = a.pop_ready(now=6.0, timeout=5.0)
+    assert out == [(1, 't1', {1: 'e11'}), (2, 't2', {1: 'e21', 2: 'e22'})]
+    assert a.add_estimate(1, 2, 'late', now=7.0) == 'stale'
+    assert a.add_truth(3, 't3', now=7.0) == 'ok'
+    a.add_estimate(3, 1, 'e31', now=7.0)
+    a.add_estimate(3, 2, 'e32', now=7.0)
+    assert a.pop_ready() == [(3, 't3', {1: 'e31', 2: 'e32'})]
+    # A truth far ahead of every estimate (rate mode) does not make its step overdue.
+    assert a.add_truth(4, 't4', now=8.0) == 'ok' and a.has_truth(4)
+    assert a.pop_ready(now=100.0, timeout=5.0) == []
+
+
+def test_error_stats():
+    """MSE, NEES and the empirical covariance of known error sequences, per sensor."""
+    st = bk.ErrorStats(3, 2)
+    assert np.isnan(st.mse).all()
+    P = np.diag([1.0, 4.0])
+    both = np.stack([P, P])
+    sq = st.add([0, 2], [[1.0, 2.0], [0.0, 2.0]], both, 2 * both)
+    assert sq.tolist() == [5.0, 4.0]
+    st.add([0], [[-1.0, 0.0]], P[None], 2 * P[None])
+    assert st.count.tolist() == [2, 0, 1]
+    assert st.mse[0] == pytest.approx((5.0 + 1.0) / 2) and np.isnan(st.mse[1])
+    assert st.nees[0] == pytest.approx((2.0 + 1.0) / 2)
+    assert st.nees[2] == pytest.approx(1.0)
+    assert st.nees_t[0] == pytest.approx(st.nees[0] / 2)
+    assert np.allclose(st.empirical[0], [[1.0, 1.0], [1.0, 2.0]])
+    assert np.isnan(st.empirical[1]).all()
+
+
+def test_rate_meter():
+    """Events per second over the window."""
+    r = bk.RateMeter(window=1.0)
+    assert r.rate(0.0) == 0.0
+    for t in np.arange(0.0, 2.0, 0.1):
+        r.tick(float(t))
+    assert r.rate(1.9) == pytest.approx(10.0, rel=0.01)
+    assert r.rate(10.0) == 0.0
+
+
+def test_verdict_levels():
+    """ERROR for silent or inconsistent, WARN for degraded or overconfident, else OK."""
+    assert bk.verdict(True, None, 1e-6, False, {})[0] == bk.ERROR
+    level, text = bk.verdict(False, 1e-3, 1e-6, False, {})
+    assert level == bk.ERROR and 'inconsistent' in text
+    assert bk.verdict(False, float('nan'), 1e-6, False, {})[0] == bk.ERROR
+    level, text = bk.verdict(False, 1e-12, 1e-6, False, {'dropped': 2})
+    assert level == bk.WARN and 'dropped=2' in text
+    assert bk.verdict(False, 0.0, 1e-6, True, {})[0] == bk.WARN
+    assert bk.verdict(False, 0.0, 1e-6, False, {}, 'Sigma <= Sigma^f') == (
+        bk.OK, 'ok (Sigma <= Sigma^f)')
+    assert set(bk.FAULT_COUNTERS) == set(bk.COUNTER_NAMES) - {'rounds', 'future'}

@@ -1,0 +1,227 @@
+"""Round trips and rejections of every message layout in cmdf_ros.codec (no DDS needed)."""
+
+import array
+
+from cmdf_ros import codec
+from cmdf_ros.bookkeeping import COUNTER_NAMES
+import numpy as np
+import pytest
+from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import MultiArrayDimension
+
+
+def _rng():
+    return np.random.default_rng(7)
+
+
+def _mutated(msg, dims=None, data=None, offset=None):
+    """Return a copy of msg with some dims (list of (label, size, stride)) or data replaced."""
+    out = Float64MultiArray()
+    src = dims if dims is not None else [(d.label, d.size, d.stride) for d in msg.layout.dim]
+    out.layout.dim = [MultiArrayDimension(label=lab, size=size, stride=stride)
+                      for lab, size, stride in src]
+    out.layout.data_offset = msg.layout.data_offset if offset is None else offset
+    out.data = array.array('d', msg.data if data is None else data)
+    return out
+
+
+def test_consensus_round_trip_is_exact():
+    """U and V come back bit for bit, with step, round and sender."""
+    n = 4
+    U = _rng().standard_normal((n, n))
+    V = _rng().standard_normal(n)
+    c = codec.ConsensusCodec(n, max_sender=6)
+    msg = c.encode(12, 3, 5, U, V)
+    assert isinstance(msg.data, array.array)
+    assert [d.label for d in msg.layout.dim] == ['header', 'U', 'V']
+    assert [d.size for d in msg.layout.dim] == [3, 16, 4]
+    assert [d.stride for d in msg.layout.dim] == [3, 4, 4]
+    m = c.decode(msg, expect_sender=5)
+    assert (m.step, m.rnd, m.sender) == (12, 3, 5)
+    assert np.array_equal(m.U, U) and np.array_equal(m.V, V)
+    assert codec.identify(msg) == 'consensus'
+
+
+def test_generic_split_uses_labels_and_strides():
+    """A reader that knows nothing of the layouts can still cut a message into its parts."""
+    U = np.arange(9.0).reshape(3, 3)
+    msg = codec.ConsensusCodec(3, 3).encode(1, 0, 2, U, np.ones(3))
+    parts = codec.split(msg)
+    assert list(parts) == ['header', 'U', 'V']
+    assert parts['U'].shape == (3, 3) and np.array_equal(parts['U'], U)
+    assert parts['header'].tolist() == [1.0, 0.0, 2.0]
+
+
+@pytest.mark.parametrize('ms', [(1, 1, 1), (2, 1, 3)])
+def test_truth_and_measurement_round_trip(ms):
+    """Truth carries x and every y_i; a measurement carries its sensor's y."""
+    n = 2
+    x = np.array([1.5, -2.0])
+    ys = [np.arange(m, dtype=float) + i for i, m in enumerate(ms)]
+    t = codec.TruthCodec(n, ms)
+    msg = t.encode(4, x, ys)
+    assert codec.identify(msg) == 'truth'
+    got = t.decode(msg)
+    assert got.step == 4 and np.array_equal(got.x, x)
+    assert all(np.array_equal(a, b) for a, b in zip(got.ys, ys))
+    mc = codec.MeasurementCodec(ms[1], sender=2)
+    got = mc.decode(mc.encode(9, ys[1]))
+    assert (got.step, got.sender) == (9, 2) and np.array_equal(got.y, ys[1])
+
+
+def test_estimate_round_trip_with_counters():
+    """The estimate carries the stamp, x, Sigma^f and every named counter."""
+    n = 3
+    e = codec.EstimateCodec(n, 5)
+    counters = {c: i for i, c in enumerate(COUNTER_NAMES)}
+    P = np.eye(n) * 2.5
+    msg = e.encode(7, 4, 1234.5, np.arange(3.0), P, counters)
+    got = e.decode(msg, 4)
+    assert (got.step, got.sender, got.stamp) == (7, 4, 1234.5)
+    assert np.array_equal(got.sigma_f, P) and got.counters == counters
+    described = codec.describe(msg)
+    assert described['layout'] == 'estimate' and described['counters'] == counters
+    assert described['sigma_f'] == P.tolist()
+
+
+def test_indices_round_trip_allows_nan_stats():
+    """Stats may be NaN (no estimate yet); the matrices may not."""
+    n = 2
+    ic = codec.IndicesCodec(n, 3)
+    stats = dict.fromkeys(codec.STATS_NAMES, float('nan'))
+    stats['level'] = 2
+    mats = [np.eye(n) * v for v in (1.0, 2.0, 3.0)]
+    got = ic.decode(ic.encode(5, 3, *mats, stats), 3)
+    assert np.array_equal(got.sigma_t, mats[2]) and got.stats['level'] == 2
+    bad = ic.encode(5, 3, mats[0] * np.nan, mats[1], mats[2], stats)
+    with pytest.raises(codec.CodecError, match='from sender 3'):
+        ic.decode(bad, 3)
+
+
+def test_steady_available_and_not():
+    """The latched steady message carries all sensors, or says that no steady state exists."""
+    N, n = 3, 2
+
+    class Fake:
+        pass
+
+    s = Fake()
+    for i, key in enumerate(codec.STEADY_KEYS):
+        setattr(s, key, np.full((N, n, n), float(i)))
+    s.trace_bound = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
+    sc = codec.SteadyCodec(N, n)
+    got = sc.decode(sc.encode(s))
+    assert np.array_equal(got['sigma_t'], np.full((N, n, n), 5.0))
+    assert np.array_equal(got['trace_bound'], s.trace_bound)
+    assert sc.decode(sc.encode(None)) is None
+    assert codec.describe(sc.encode(None))['available'] == 0
+
+
+def test_ready_flag():
+    """Role and sender of a ready flag; a sensor must have an id, the monitor 0."""
+    assert codec.decode_ready(codec.encode_ready(codec.ROLE_SENSOR, 4), 5) == (1, 4)
+    assert codec.decode_ready(codec.encode_ready(codec.ROLE_MONITOR, 0), 5) == (2, 0)
+    with pytest.raises(codec.CodecError, match='ready.header.sender'):
+        codec.decode_ready(codec.encode_ready(codec.ROLE_MONITOR, 3), 5)
+    with pytest.raises(codec.CodecError, match='ready.header.sender'):
+        codec.decode_ready(codec.encode_ready(codec.ROLE_SENSOR, 9), 5)
+
+
+def _consensus_msg():
+    return codec.ConsensusCodec(2, 4).encode(3, 1, 2, np.eye(2), np.ones(2))
+
+
+@pytest.mark.parametrize('change, field', [
+    (dict(dims=[('header', 3, 3), ('U', 4, 2)]), 'consensus.layout'),
+    (dict(dims=[('header', 3, 3), ('W', 4, 2), ('V', 2, 2)]), 'consensus.U'),
+    (dict(dims=[('header', 3, 3), ('U', 3, 2), ('V', 3, 2)]), 'consensus.U'),
+    (dict(data=[3.0, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0]), 'consensus.data'),
+    (dict(data=[3.5, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0]), 'consensus.header.step'),
+    (dict(data=[0.0, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0]), 'consensus.header.step'),
+    (dict(data=[3.0, -1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0]), 'consensus.header.round'),
+    (dict(data=[3.0, 1.0, 3.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0]), 'consensus.header.sender'),
+    (dict(data=[3.0, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, float('inf'), 1.0]), 'consensus.U/V'),
+    (dict(offset=1), 'consensus.layout.data_offset'),
+])
+def test_consensus_rejects_malformed(change, field):
+    """Every malformed consensus message raises a CodecError naming the field and sender."""
+    with pytest.raises(codec.CodecError) as info:
+        codec.ConsensusCodec(2, 4).decode(_mutated(_consensus_msg(), **change), expect_sender=2)
+    assert str(info.value).startswith(field), str(info.value)
+    assert 'sender' in str(info.value)
+
+
+def test_decoders_reject_another_layout():
+    """A message of one layout fed to another decoder fails cleanly, never with numpy noise."""
+    msg = _consensus_msg()
+    decoders = [codec.EstimateCodec(2, 4).decode, codec.IndicesCodec(2, 4).decode,
+                codec.MeasurementCodec(1, 2).decode, codec.TruthCodec(2, (1, 1)).decode,
+                codec.SteadyCodec(4, 2).decode, lambda m: codec.decode_ready(m, 4)]
+    for decode in decoders:
+        with pytest.raises(codec.CodecError):
+            decode(msg)
+
+
+def test_split_rejects_inconsistent_sizes():
+    """The generic splitter checks that the segments cover the data exactly."""
+    msg = _mutated(_consensus_msg(), dims=[('header', 3, 3), ('U', 4, 2), ('V', 5, 5)])
+    with pytest.raises(codec.CodecError, match='V: segment of 5 values runs past'):
+        codec.split(msg)
+    msg = _mutated(_consensus_msg(), dims=[('header', 3, 3), ('U', 4, 2)])
+    with pytest.raises(codec.CodecError, match='segments cover 7 values but data has 9'):
+        codec.split(msg)
+
+
+def test_describe_unknown_array():
+    """A Float64MultiArray that is not ours is shown by its labels, or as plain data."""
+    msg = Float64MultiArray()
+    msg.data = array.array('d', [1.0, 2.0])
+    assert codec.describe(msg) == {'layout': None, 'data': [1.0, 2.0]}
+    msg.layout.dim = [MultiArrayDimension(label='a', size=2, stride=2)]
+    assert codec.describe(msg) == {'layout': None, 'a': [1.0, 2.0]}
+    assert codec.identify(msg) is None
+
+
+def test_raw_bytes_are_the_serialized_message():
+    """encode_raw is the CDR form of encode (padding aside); decode takes either."""
+    from rclpy.serialization import deserialize_message
+    from rclpy.serialization import serialize_message
+
+    n = 4
+    c = codec.ConsensusCodec(n, 6)
+    U, V = _rng().standard_normal((n, n)), _rng().standard_normal(n)
+    raw = c.encode_raw(5, 2, 3, U, V)
+    assert deserialize_message(raw, Float64MultiArray) == c.encode(5, 2, 3, U, V)
+    m = c.decode(raw, expect_sender=3)
+    assert (m.step, m.rnd, m.sender) == (5, 2, 3) and np.array_equal(m.U, U)
+    # rclpy's own serialization leaves garbage in the padding: the slow path still decodes.
+    ser = serialize_message(c.encode(5, 2, 3, U, V))
+    assert np.array_equal(c.decode(ser, expect_sender=3).V, V)
+    e = codec.EstimateCodec(2, 4)
+    counters = dict.fromkeys(COUNTER_NAMES, 0)
+    raw = e.encode_raw(1, 2, 0.5, np.ones(2), np.eye(2), counters)
+    assert e.decode(raw, 2).counters == counters and e.decode_header(raw, 2) == (1, 2)
+
+
+@pytest.mark.parametrize('raw, field', [
+    (b'\x00\x01\x00\x00junk', 'consensus.data'),
+    (b'', 'consensus.data'),
+])
+def test_raw_garbage_is_a_codec_error(raw, field):
+    """Bytes that are no Float64MultiArray raise CodecError naming the layout and sender."""
+    with pytest.raises(codec.CodecError) as info:
+        codec.ConsensusCodec(2, 4).decode(raw, expect_sender=2)
+    assert str(info.value).startswith(field + ' from sender 2')
+
+
+def test_raw_with_wrong_content_names_the_field():
+    """A well-formed message of the right size with a bad header fails on the slow path."""
+    c = codec.ConsensusCodec(1, 4)
+    with pytest.raises(codec.CodecError, match='consensus.header.sender'):
+        c.decode(c.encode_raw(1, 0, 3, np.eye(1), np.ones(1)), expect_sender=2)
+    with pytest.raises(codec.CodecError, match='consensus.U/V'):
+        c.decode(c.encode_raw(1, 0, 2, np.eye(1) * np.nan, np.ones(1)), expect_sender=2)
+    with pytest.raises(codec.CodecError, match='consensus.header.step'):
+        c.decode(c.encode_raw(0, 0, 2, np.eye(1), np.ones(1)), expect_sender=2)
+    with pytest.raises(codec.CodecError, match='consensus.U/V'):
+        c.encode_raw(1, 0, 2, np.eye(2), np.ones(1))
