@@ -1,0 +1,204 @@
+"""
+What the three cmdf_ros nodes share: QoS profiles, topic names, parameters, main().
+
+Parameters are declared from a frozen dataclass whose fields carry a description (and a
+check) in their metadata, read once into an instance of that dataclass, and never read again.
+`run` is the main() of every node, in the style of the ros2/demos of Jazzy, and turns a bad
+scenario or parameter into one line on stderr and exit status 2.
+"""
+
+from dataclasses import dataclass
+from dataclasses import field
+from dataclasses import fields
+import sys
+import time
+
+from rcl_interfaces.msg import ParameterDescriptor
+import rclpy
+from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+
+from ..core.errors import ScenarioError
+
+# Filter traffic: nothing may be lost (KEEP_LAST drops unacknowledged samples under bursts,
+# KEEP_ALL does not) and a late joiner has no use for old rounds (volatile).
+RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+
+# Ready flags and steady states: the last value, also for subscribers that join later.
+LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# A reader of latched topics with many writers (every sensor publishes a ready flag).
+LATCHED_READER = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# /diagnostics as every diagnostics tool expects it (the rclpy default profile).
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+
+TRUTH_TOPIC = 'truth'
+READY_TOPIC = 'ready'
+INDICES_TOPIC = 'monitor/indices'
+STEADY_TOPIC = 'monitor/steady'
+DIAGNOSTICS_TOPIC = '/diagnostics'
+
+BARRIER_PERIOD = 0.02
+"""Seconds between two checks of the start barrier (only until it opens)."""
+
+
+def sensor_topic(sensor_id, leaf):
+    """Return the relative topic name of sensor `sensor_id`: s<id>/<leaf>."""
+    return f's{int(sensor_id)}/{leaf}'
+
+
+class ParamError(ValueError):
+    """A parameter value that cannot be used; the message is '<name>: <problem>'."""
+
+    def __init__(self, name, problem):
+        """Join the parameter name and the problem."""
+        super().__init__(f'{name}: {problem}')
+        self.name = name
+
+
+def param(default, description, check=None):
+    """Return a dataclass field for a ROS parameter; `check(value)` returns a problem or None."""
+    return field(default=default, metadata={'description': description, 'check': check})
+
+
+def at_least(lo):
+    """Return a check that a number is >= lo."""
+    def check(value):
+        return None if value >= lo else f'must be >= {lo}, got {value}'
+    return check
+
+
+def one_of(*choices):
+    """Return a check that a value is one of `choices`."""
+    def check(value):
+        return None if value in choices else f'must be one of {list(choices)}, got {value!r}'
+    return check
+
+
+def sensor_id(value):
+    """Check that a 1-based sensor id was given."""
+    if value == 0:
+        return 'required: give the 1-based id of the sensor, e.g. -p sensor_id:=1'
+    return None if value >= 1 else f'must be >= 1, got {value}'
+
+
+def required_path(value):
+    """Check that a file path was given."""
+    return None if value else 'required: give the scenario file, e.g. -p scenario:=case5.yaml'
+
+
+def declare_params(node, cls):
+    """Declare every field of the dataclass `cls` as a read-only parameter; return the snapshot."""
+    values = {}
+    for f in fields(cls):
+        meta = f.metadata
+        descriptor = ParameterDescriptor(description=meta['description'], read_only=True)
+        node.declare_parameter(f.name, f.default, descriptor)
+        value = node.get_parameter(f.name).value
+        check = meta.get('check')
+        problem = check(value) if check is not None else None
+        if problem:
+            raise ParamError(f.name, problem)
+        values[f.name] = value
+    return cls(**values)
+
+
+def resolve_steps(steps, scenario):
+    """Return the step count: -1 means the scenario's `steps`, 0 means no end."""
+    return scenario.steps if steps < 0 else int(steps)
+
+
+def resolve_L(rounds, scenario):
+    """Return the consensus rounds: -1 means the scenario's `consensus_rounds`."""
+    return scenario.L if rounds < 0 else int(rounds)
+
+
+@dataclass
+class StartWait:
+    """Progress of a start barrier: when it began and when it was last reported."""
+
+    began: float
+    reported: float
+    timeout: float
+
+    def overdue(self, now):
+        """Tell whether the barrier waited longer than the timeout (0 = never)."""
+        return self.timeout > 0 and now - self.began > self.timeout
+
+    def report_due(self, now, every=5.0):
+        """Tell (once per `every` seconds) whether the wait should be logged."""
+        if now - self.reported >= every:
+            self.reported = now
+            return True
+        return False
+
+
+def start_wait(timeout):
+    """Return a `StartWait` beginning now."""
+    now = time.monotonic()
+    return StartWait(began=now, reported=now, timeout=float(timeout))
+
+
+def flush(*publishers, seconds=2.0):
+    """Wait (bounded) until every matched reader acknowledged what the publishers sent."""
+    for pub in publishers:
+        pub.wait_for_all_acked(Duration(seconds=seconds))
+
+
+def make_executor():
+    """Return the EventsExecutor (2-9x faster than SingleThreadedExecutor here)."""
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor()
+
+
+def _one_line(err):
+    text = str(err).strip() or type(err).__name__
+    return text.splitlines()[0]
+
+
+def run(node_class, prog, args=None):
+    """
+    Run one node until it is done, Ctrl-C or shutdown; return the exit status.
+
+    The node class takes no arguments, has a `done` rclpy Future (completed when the node has
+    finished its work) and an `exit_code`. A bad scenario or parameter gives
+    '<prog>: error: <field>: <problem>' on stderr and status 2.
+    """
+    try:
+        rclpy.init(args=args)
+    except Exception as err:  # noqa: B902 - rcl argument errors have no public class
+        print(f'{prog}: error: {_one_line(err)}', file=sys.stderr)
+        return 2
+    node = None
+    try:
+        node = node_class()
+        executor = make_executor()
+        executor.add_node(node)
+        # In rclpy 7.1 EventsExecutor.spin_until_future_complete without a timeout never runs
+        # timers and busy-waits; with a timeout it returns as soon as the future is done.
+        while rclpy.ok() and not node.done.done():
+            executor.spin_until_future_complete(node.done, timeout_sec=1.0)
+        return node.exit_code
+    except (ScenarioError, ParamError, ParameterException) as err:
+        print(f'{prog}: error: {_one_line(err)}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0 if node is None else node.exit_code
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,365 @@
+"""
+The monitor node: the three performance indices of every sensor, live, and its health.
+
+Per step k it joins the truth and every sensor's estimate, advances Sigma, Sigma^f and Sigma^t
+of all sensors with core.indices.index_step, checks each reported Sigma^f against the analytic
+one (a relative mismatch beyond ``sigma_f_rtol`` is a consensus fault), keeps each sensor's
+error statistics (MSE, NEES, empirical error covariance), publishes the indices on
+``monitor/indices`` (when someone subscribes) and, every ``diagnostics_period`` seconds and at
+the end, one diagnostic_msgs/DiagnosticStatus per sensor on /diagnostics (bookkeeping.verdict:
+OK; WARN when overconfident, Sigma^t not <= Sigma^f, or degraded; ERROR when silent or
+inconsistent; STALE before the first step).
+The steady states and trace bounds of core.steady are published once on the latched
+``monitor/steady``. With ``record`` set it writes one JSON line per step (see docs/NETWORK.md).
+"""
+
+from dataclasses import dataclass
+import json
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import KeyValue
+import numpy as np
+from rclpy.node import Node
+from rclpy.task import Future
+from std_msgs.msg import Float64MultiArray
+
+from . import common
+from .common import param
+from .. import codec
+from ..bookkeeping import COUNTER_NAMES
+from ..bookkeeping import EndpointBarrier
+from ..bookkeeping import ErrorStats
+from ..bookkeeping import FAULT_COUNTERS
+from ..bookkeeping import RateMeter
+from ..bookkeeping import StepAssembler
+from ..bookkeeping import verdict
+from ..core import indices
+from ..core.errors import NotStabilisableError
+from ..core.scenario import load_scenario
+from ..core.steady import steady_state
+
+_LEVEL_BYTES = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR)
+
+
+@dataclass(frozen=True)
+class MonitorParams:
+    """The monitor's parameters, read once at start."""
+
+    scenario: str = param('', 'Scenario YAML file.', common.required_path)
+    consensus_rounds: int = param(-1, 'Consensus rounds L of the sensors; -1 = the scenario '
+                                  'value.', common.at_least(-1))
+    steps: int = param(-1, 'Exit after this step; -1 = the scenario value, 0 = never.',
+                       common.at_least(-1))
+    record: str = param('', 'JSON Lines file to write, one line per step; empty = none.')
+    sigma_f_rtol: float = param(
+        1e-6, 'Relative Frobenius mismatch between reported and analytic Sigma^f above which '
+              'a sensor is inconsistent.', common.at_least(0.0))
+    silence_timeout: float = param(
+        5.0, 'Seconds a step may wait for a sensor before the sensor counts as silent.',
+        common.at_least(0.0))
+    diagnostics_period: float = param(1.0, 'Seconds between two /diagnostics messages.',
+                                      common.at_least(0.01))
+    indices_subscribers: int = param(
+        0, 'Subscribers monitor/indices must have matched before the monitor reports ready '
+           '(lets a test or recorder see step 1).', common.at_least(0))
+    ready_timeout: float = param(60.0, 'Seconds to wait for the start barrier; 0 = forever.',
+                                 common.at_least(0.0))
+
+
+def _plain(value):
+    """Return a JSON-safe copy of a float (NaN and Inf become None)."""
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+class MonitorNode(Node):
+    """The live performance monitor."""
+
+    def __init__(self):
+        """Declare parameters, load the scenario, publish the steady states, wait for data."""
+        super().__init__('monitor', start_parameter_services=False)
+        self.done = Future()
+        self.exit_code = 0
+        cfg = common.declare_params(self, MonitorParams)
+        scenario = load_scenario(cfg.scenario)
+        self.cfg = cfg
+        self.L = common.resolve_L(cfg.consensus_rounds, scenario)
+        self.scenario = scenario.with_L(self.L)
+        self.steps = common.resolve_steps(cfg.steps, scenario)
+        N, n = self.N, self.n = scenario.N, scenario.n
+        self.ids = tuple(range(1, N + 1))
+        self.terms = indices.phi_terms(self.scenario)
+        start = np.broadcast_to(scenario.P0, (N, n, n))
+        self.state = {'sigma': start.copy(), 'sigma_f': start.copy(), 'sigma_t': start.copy()}
+        self.assembler = StepAssembler(self.ids)
+        self.stats = ErrorStats(N, n)
+        self.rates = {i: RateMeter() for i in self.ids}
+        self.latest = {i: {} for i in self.ids}     # what /diagnostics reports per sensor
+        self.silent = dict.fromkeys(self.ids, False)
+        self.late = dict.fromkeys(self.ids, 0)
+        self.last_seen = dict.fromkeys(self.ids, time.monotonic())
+        self.k = 0
+        self._truth = codec.TruthCodec(n, [s.m for s in scenario.sensors])
+        self._estimate = codec.EstimateCodec(n, N)
+        self._indices = codec.IndicesCodec(n, N)
+        qos = common.RELIABLE_ALL
+        self.pub_indices = self.create_publisher(Float64MultiArray, common.INDICES_TOPIC, qos)
+        self.pub_steady = self.create_publisher(Float64MultiArray, common.STEADY_TOPIC,
+                                                common.LATCHED)
+        self.pub_diag = self.create_publisher(DiagnosticArray, common.DIAGNOSTICS_TOPIC,
+                                              common.DIAGNOSTICS_QOS)
+        self.pub_ready = self.create_publisher(Float64MultiArray, common.READY_TOPIC,
+                                               common.LATCHED)
+        # raw=True: the codec cuts the serialized bytes (no per-sample message objects).
+        self.sub_truth = self.create_subscription(Float64MultiArray, common.TRUTH_TOPIC,
+                                                  self._on_truth, qos, raw=True)
+        self.subs_estimate = [self.create_subscription(
+            Float64MultiArray, common.sensor_topic(i, 'estimate'), self._estimate_callback(i),
+            qos, raw=True) for i in self.ids]
+        self._record = None
+        if cfg.record:
+            try:
+                self._record = open(cfg.record, 'w', encoding='utf-8')
+            except OSError as err:
+                raise common.ParamError('record', f'cannot write {cfg.record}: '
+                                        f'{err.strerror or err}') from None
+        self._publish_steady()
+        barrier = EndpointBarrier()
+        barrier.expect(common.TRUTH_TOPIC, self.sub_truth.get_publisher_count, 1)
+        for i, sub in zip(self.ids, self.subs_estimate):
+            barrier.expect(common.sensor_topic(i, 'estimate'), sub.get_publisher_count, 1)
+        barrier.expect(common.INDICES_TOPIC + ' readers', self.pub_indices.get_subscription_count,
+                       cfg.indices_subscribers)
+        self._barrier = barrier
+        self._wait = common.start_wait(cfg.ready_timeout)
+        self._barrier_timer = self.create_timer(common.BARRIER_PERIOD, self._check_barrier)
+        self._diag_timer = self.create_timer(cfg.diagnostics_period, self._on_diag_timer)
+        self.get_logger().info(f'monitor of {scenario.name}: N={N}, n={n}, L={self.L}, '
+                               f'steps={self.steps or "unbounded"}')
+
+    def _publish_steady(self):
+        try:
+            result = steady_state(self.scenario)
+        except NotStabilisableError as err:
+            self.get_logger().warning(f'no steady state: {err}')
+            result = None
+        self.pub_steady.publish(codec.SteadyCodec(self.N, self.n).encode(result))
+
+    def _check_barrier(self):
+        now = time.monotonic()
+        if self._barrier.ready():
+            self.destroy_timer(self._barrier_timer)
+            self._barrier_timer = None
+            self.pub_ready.publish(codec.encode_ready(codec.ROLE_MONITOR, 0))
+            self.last_seen = dict.fromkeys(self.ids, now)
+            self.get_logger().info(f'ready after {now - self._wait.began:.2f} s')
+        elif self._wait.overdue(now):
+            self.get_logger().error('start barrier timed out; unmatched: '
+                                    + ', '.join(self._barrier.missing()))
+            self._stop(1)
+        elif self._wait.report_due(now):
+            self.get_logger().info('waiting for ' + ', '.join(self._barrier.missing()))
+
+    # Input ----------------------------------------------------------------------------------
+
+    def _on_truth(self, msg):
+        try:
+            truth = self._truth.decode(msg)
+        except codec.CodecError as err:
+            self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+            return
+        now = time.monotonic()
+        if self.assembler.add_truth(truth.step, truth, now) == 'ok':
+            self._process(now)
+
+    def _estimate_callback(self, i):
+        def callback(msg):
+            try:
+                est = self._estimate.decode(msg, i)
+            except codec.CodecError as err:
+                self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+                return
+            now = time.monotonic()
+            self.rates[i].tick(now)
+            self.last_seen[i] = now
+            self.silent[i] = False
+            self.latest[i]['counters'] = est.counters
+            status = self.assembler.add_estimate(est.step, i, est, now)
+            if status == 'stale':
+                self.late[i] += 1
+            elif status == 'ok':
+                self._process(now)
+        return callback
+
+    def _on_diag_timer(self):
+        if self._barrier_timer is None:
+            now = time.monotonic()
+            self._process(now, timeout=self.cfg.silence_timeout)
+            # The truth of a step is in but no sensor at all has reported for a while: the
+            # step-based test cannot see that (no estimate starts its clock): all silent.
+            waiting = self.assembler.has_truth(self.assembler.next_step)
+            if waiting and now - max(self.last_seen.values()) > self.cfg.silence_timeout:
+                self.silent = dict.fromkeys(self.ids, True)
+        if not self.done.done():
+            self._publish_diagnostics()
+
+    # One step -------------------------------------------------------------------------------
+
+    def _process(self, now, timeout=None):
+        for k, truth, ests in self.assembler.pop_ready(now, timeout):
+            self._step(k, truth, ests)
+            if self.steps and k >= self.steps:
+                self._finish()
+                return
+
+    def _step(self, k, truth, ests):
+        res = indices.index_step(self.scenario, self.terms, self.state['sigma'],
+                                 self.state['sigma_f'], self.state['sigma_t'])
+        sigma, sigma_f, sigma_t = res['sigma'], res['sigma_f'], res['sigma_t']
+        self.state = {'sigma': sigma, 'sigma_f': sigma_f, 'sigma_t': sigma_t}
+        self.k = k
+        overconfident = ~np.isin(indices.loewner(sigma_t, sigma_f), ('<=', '='))
+        # Every sensor at once: one numpy call per quantity, not one per sensor.
+        present = [i for i in self.ids if i in ests]
+        rel_err = np.full(self.N, np.nan)
+        sq = np.full(self.N, np.nan)
+        if present:
+            idx = np.array(present) - 1
+            reported = np.stack([ests[i].sigma_f for i in present])
+            analytic = sigma_f[idx]
+            rel_err[idx] = np.sqrt(((reported - analytic) ** 2).sum(axis=(1, 2))
+                                   / (analytic ** 2).sum(axis=(1, 2)))
+            if truth is not None:
+                xs = np.stack([ests[i].x for i in present])
+                sq[idx] = self.stats.add(idx, truth.x - xs, reported, sigma_t[idx])
+        mse, nees, nees_t = self.stats.mse, self.stats.nees, self.stats.nees_t
+        # Nobody listening (the usual case of a recorded run): skip N serializations.
+        publish = self.pub_indices.get_subscription_count() > 0
+        record = None
+        if self._record is not None:
+            record = {'k': k, 'stamp': time.time(),
+                      'truth': None if truth is None else truth.x.tolist(),
+                      'measurements': {} if truth is None else
+                      {str(i): y.tolist() for i, y in zip(self.ids, truth.ys)},
+                      'estimates': {}, 'indices': {}, 'stats': {}}
+            if k == 1:
+                record['run'] = {'scenario': self.cfg.scenario, 'name': self.scenario.name,
+                                 'N': self.N, 'n': self.n, 'L': self.L, 'steps': self.steps}
+        for i in self.ids:
+            a = i - 1
+            est = ests.get(i)
+            latest = self.latest[i]
+            latest.update(step=k, sigma=sigma[a], sigma_f=sigma_f[a], sigma_t=sigma_t[a],
+                          overconfident=bool(overconfident[a]))
+            if est is None:
+                self.silent[i] = True
+            else:
+                latest['sigma_f_rel_err'] = float(rel_err[a])
+                latest['max_sigma_f_rel_err'] = max(float(rel_err[a]),
+                                                    latest.get('max_sigma_f_rel_err', 0.0))
+            level, _ = verdict(self.silent[i], latest.get('sigma_f_rel_err'),
+                               self.cfg.sigma_f_rtol, latest['overconfident'],
+                               _faults(latest.get('counters', {})))
+            stats = {'sigma_f_rel_err': rel_err[a], 'sq_err': sq[a], 'mse': mse[a],
+                     'nees': nees[a], 'nees_t': nees_t[a], 'level': level}
+            if publish:
+                self.pub_indices.publish(self._indices.encode_raw(
+                    k, i, sigma[a], sigma_f[a], sigma_t[a], stats))
+            if record is not None:
+                key = str(i)
+                if est is not None:
+                    record['estimates'][key] = {'x': est.x.tolist(),
+                                                'sigma_f': est.sigma_f.tolist(),
+                                                'stamp': est.stamp, 'counters': est.counters}
+                record['indices'][key] = {'sigma': sigma[a].tolist(),
+                                          'sigma_f': sigma_f[a].tolist(),
+                                          'sigma_t': sigma_t[a].tolist()}
+                record['stats'][key] = {name: _plain(v) for name, v in stats.items()}
+        if record is not None:
+            self._record.write(json.dumps(record) + '\n')
+            self._record.flush()
+
+    # Diagnostics ----------------------------------------------------------------------------
+
+    def _publish_diagnostics(self):
+        now = time.monotonic()
+        out = DiagnosticArray()
+        out.header.stamp = self.get_clock().now().to_msg()
+        for i in self.ids:
+            latest = self.latest[i]
+            counters = latest.get('counters', dict.fromkeys(COUNTER_NAMES, 0))
+            faults = _faults(counters)
+            if 'sigma' in latest:
+                relation = indices.relation(latest['sigma'], latest['sigma_f'],
+                                            latest['sigma_t'])
+                level, message = verdict(self.silent[i], latest.get('sigma_f_rel_err'),
+                                         self.cfg.sigma_f_rtol, latest['overconfident'],
+                                         faults, relation)
+                level = _LEVEL_BYTES[level]
+            else:
+                level = DiagnosticStatus.STALE
+                message = ('waiting for the start barrier' if self._barrier_timer is not None
+                           else 'waiting for the first step')
+            a = i - 1
+            values = {'step': latest.get('step', 0), 'rate_steps_per_s': self.rates[i].rate(now),
+                      'late_estimates': self.late[i],
+                      'sigma_f_rel_err': latest.get('sigma_f_rel_err', float('nan')),
+                      'max_sigma_f_rel_err': latest.get('max_sigma_f_rel_err', float('nan')),
+                      'mse': self.stats.mse[a], 'nees': self.stats.nees[a],
+                      'nees_t': self.stats.nees_t[a]}
+            for key in ('sigma', 'sigma_f', 'sigma_t'):
+                values[f'trace_{key}'] = (float(np.trace(latest[key])) if key in latest
+                                          else float('nan'))
+            values.update(counters)
+            out.status.append(DiagnosticStatus(
+                level=level, name=f'cmdf/sensor_{i}', message=message,
+                hardware_id=f'sensor_{i}',
+                values=[KeyValue(key=key, value=_text(v)) for key, v in values.items()]))
+        self.pub_diag.publish(out)
+
+    def _finish(self):
+        self._publish_diagnostics()
+        if self._record is not None:
+            self._record.close()
+            self._record = None
+        summary = ', '.join(f'{i}: mse {self.stats.mse[i - 1]:.4g} '
+                            f'nees {self.stats.nees[i - 1]:.3g}' for i in self.ids)
+        self.get_logger().info(f'done: {self.k} steps; {summary}')
+        self._stop(0)
+
+    def _stop(self, code):
+        self.exit_code = code
+        common.flush(self.pub_indices, self.pub_diag)
+        if not self.done.done():
+            self.done.set_result(code)
+
+    def destroy_node(self):
+        """Close the record file (it is flushed after every line) and destroy the node."""
+        if self._record is not None:
+            self._record.close()
+            self._record = None
+        return super().destroy_node()
+
+
+def _faults(counters):
+    """Return the fault counters of a counters dict that are not zero."""
+    return {c: counters[c] for c in FAULT_COUNTERS if counters.get(c)}
+
+
+def _text(value):
+    """Format a diagnostic value: integers as such, floats with 6 significant digits."""
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    return f'{float(value):.6g}'
+
+
+def main(args=None):
+    """Run the monitor node (ros2 run cmdf_ros monitor --ros-args -p scenario:=...)."""
+    return common.run(MonitorNode, 'monitor', args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,218 @@
+"""
+The plant node: the simulated target and every sensor's measurements.
+
+Truth and measurements come from core.simulate.Plant under the actual Q and R_i, drawn from
+np.random.default_rng(seed) in the fixed order of the core, so offline tools reproduce a run
+exactly from the scenario and the seed.
+
+Modes: ``lockstep`` (default) publishes step k + 1 only after every sensor published its
+estimate of step k; ``rate`` publishes at a fixed frequency (``rate`` Hz; 0 = every step at
+once, for throughput measurements). Step 1 goes out only after the start barrier: the
+latched ready flag of every sensor (and of the monitor) and every own endpoint matched.
+
+Topics (relative): publishes s<i>/measurement for every sensor and ``truth`` (x_k and all
+y_{i,k}); subscribes ``ready`` and, in lockstep, s<i>/estimate of every sensor.
+"""
+
+from dataclasses import dataclass
+import time
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.task import Future
+from std_msgs.msg import Float64MultiArray
+
+from . import common
+from .common import param
+from .. import codec
+from ..bookkeeping import EndpointBarrier
+from ..bookkeeping import ReadyFlags
+from ..bookkeeping import StepCollector
+from ..core.scenario import load_scenario
+from ..core.simulate import Plant
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The plant's parameters, read once at start."""
+
+    scenario: str = param('', 'Scenario YAML file.', common.required_path)
+    seed: int = param(-1, 'Seed of the noise generator; -1 = the scenario value.',
+                      common.at_least(-1))
+    steps: int = param(-1, 'Steps to simulate; -1 = the scenario value, 0 = never stop.',
+                       common.at_least(-1))
+    mode: str = param('lockstep', "'lockstep': step k+1 after every estimate of step k; "
+                      "'rate': a fixed frequency.", common.one_of('lockstep', 'rate'))
+    rate: float = param(10.0, 'Steps per second in rate mode; 0 = all steps at once.',
+                        common.at_least(0.0))
+    wait_for_monitor: bool = param(True, 'Also wait for the monitor before step 1.')
+    step_timeout: float = param(
+        30.0, 'Lockstep: seconds to wait for every estimate of a step before giving up '
+              '(exit status 1); 0 = wait forever.', common.at_least(0.0))
+    ready_timeout: float = param(60.0, 'Seconds to wait for the start barrier; 0 = forever.',
+                                 common.at_least(0.0))
+
+
+class PlantNode(Node):
+    """The simulated plant and sensors."""
+
+    def __init__(self):
+        """Declare parameters, load the scenario, seed the plant, create endpoints."""
+        super().__init__('plant', start_parameter_services=False)
+        self.done = Future()
+        self.exit_code = 0
+        cfg = common.declare_params(self, PlantParams)
+        scenario = load_scenario(cfg.scenario)
+        self.cfg = cfg
+        self.N = N = scenario.N
+        self.steps = common.resolve_steps(cfg.steps, scenario)
+        if cfg.mode == 'rate' and cfg.rate == 0 and not self.steps:
+            raise common.ParamError('rate', '0 (all steps at once) needs a finite steps')
+        self.seed = scenario.seed if cfg.seed < 0 else cfg.seed
+        self.lockstep = cfg.mode == 'lockstep'
+        self.plant = Plant(scenario, np.random.default_rng(self.seed))
+        self.k = 0
+        qos = common.RELIABLE_ALL
+        self._meas = [codec.MeasurementCodec(s.m, s.id) for s in scenario.sensors]
+        self._truth = codec.TruthCodec(scenario.n, [s.m for s in scenario.sensors])
+        self._estimate = codec.EstimateCodec(scenario.n, N)
+        self.pubs_meas = [self.create_publisher(
+            Float64MultiArray, common.sensor_topic(i, 'measurement'), qos)
+            for i in range(1, N + 1)]
+        self.pub_truth = self.create_publisher(Float64MultiArray, common.TRUTH_TOPIC, qos)
+        self.ready = ReadyFlags(range(1, N + 1), monitor=cfg.wait_for_monitor)
+        self.sub_ready = self.create_subscription(Float64MultiArray, common.READY_TOPIC,
+                                                  self._on_ready, common.LATCHED_READER)
+        self.collector = StepCollector(range(1, N + 1))
+        self.subs_estimate = []
+        if self.lockstep:
+            self.subs_estimate = [self.create_subscription(
+                Float64MultiArray, common.sensor_topic(i, 'estimate'),
+                self._estimate_callback(i), qos, raw=True) for i in range(1, N + 1)]
+        barrier = EndpointBarrier()
+        for i, pub in enumerate(self.pubs_meas, start=1):
+            barrier.expect(common.sensor_topic(i, 'measurement'), pub.get_subscription_count, 1)
+        if cfg.wait_for_monitor:
+            barrier.expect(common.TRUTH_TOPIC, self.pub_truth.get_subscription_count, 1)
+        for i, sub in enumerate(self.subs_estimate, start=1):
+            barrier.expect(common.sensor_topic(i, 'estimate'), sub.get_publisher_count, 1)
+        self._barrier = barrier
+        self._wait = common.start_wait(cfg.ready_timeout)
+        self._barrier_timer = self.create_timer(common.BARRIER_PERIOD, self._check_barrier)
+        self._step_timer = None
+        self._next = None
+        self._last_publish = None
+        self.started = None
+        self.get_logger().info(
+            f'plant of {scenario.name}: N={N}, seed={self.seed}, '
+            f'steps={self.steps or "unbounded"}, mode={cfg.mode}')
+
+    # Start ----------------------------------------------------------------------------------
+
+    def _on_ready(self, msg):
+        try:
+            role, sender = codec.decode_ready(msg, self.N)
+        except codec.CodecError as err:
+            self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+            return
+        self.ready.add('sensor' if role == codec.ROLE_SENSOR else 'monitor', sender)
+
+    def _check_barrier(self):
+        now = time.monotonic()
+        if self.ready.complete() and self._barrier.ready():
+            self.destroy_timer(self._barrier_timer)
+            self._barrier_timer = None
+            self.get_logger().info(f'network ready after {now - self._wait.began:.2f} s')
+            self.started = now
+            if self.lockstep:
+                if self.cfg.step_timeout > 0:
+                    self._step_timer = self.create_timer(
+                        min(1.0, self.cfg.step_timeout / 4), self._check_stall)
+                self._publish_next()
+            elif self.cfg.rate > 0:
+                self._step_timer = self.create_timer(1.0 / self.cfg.rate, self._publish_next)
+            else:
+                while not self.done.done():
+                    self._publish_next()
+            return
+        if self._wait.overdue(now):
+            self.get_logger().error(
+                'start barrier timed out; missing: '
+                + ', '.join(self.ready.missing() + self._barrier.missing()))
+            self._stop(1)
+        elif self._wait.report_due(now):
+            self.get_logger().info(
+                'waiting for ' + ', '.join(self.ready.missing() + self._barrier.missing()))
+
+    # Steps ----------------------------------------------------------------------------------
+
+    def _prepare(self):
+        """Draw and serialize the next step ahead of time (off the lockstep critical path)."""
+        x, ys = self.plant.step()
+        k = self.plant.k
+        if not (np.all(np.isfinite(x)) and all(np.all(np.isfinite(y)) for y in ys)):
+            return k, None
+        # Measurements first: they start the sensors; the truth only feeds the monitor.
+        raws = [enc.encode_raw(k, y) for enc, y in zip(self._meas, ys)]
+        return k, raws + [self._truth.encode_raw(k, x, ys)]
+
+    def _publish_next(self):
+        if self.steps and self.k >= self.steps:
+            if not self.lockstep:
+                self._stop(0)
+            return
+        k, raws = self._next if self._next is not None else self._prepare()
+        self._next = None
+        self.k = k
+        if raws is None:
+            # An unstable F (case5 has F = 2) overflows float64 after about 1000 steps.
+            self.get_logger().error(f'step {k}: the simulated truth is no longer finite '
+                                    '(unstable F); stopping')
+            self._stop(1)
+            return
+        for pub, raw in zip(self.pubs_meas + [self.pub_truth], raws):
+            pub.publish(raw)
+        self._last_publish = time.monotonic()
+        if self.lockstep and not (self.steps and k >= self.steps):
+            self._next = self._prepare()
+
+    def _estimate_callback(self, i):
+        def callback(msg):
+            try:
+                step, _ = self._estimate.decode_header(msg, i)
+            except codec.CodecError as err:
+                self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+                return
+            if self.collector.add(step, i) and step == self.k:
+                self.collector.forget_through(step)
+                if self.steps and self.k >= self.steps:
+                    self.get_logger().info(f'done: {self.k} steps')
+                    self._stop(0)
+                else:
+                    self._publish_next()
+        return callback
+
+    def _check_stall(self):
+        if self._last_publish is None or self.done.done():
+            return
+        if time.monotonic() - self._last_publish > self.cfg.step_timeout:
+            missing = self.collector.missing(self.k)
+            self.get_logger().error(
+                f'step {self.k}: no estimate from sensor(s) {missing} within '
+                f'{self.cfg.step_timeout:g} s')
+            self._stop(1)
+
+    def _stop(self, code):
+        self.exit_code = code
+        common.flush(self.pub_truth, *self.pubs_meas)
+        if not self.done.done():
+            self.done.set_result(code)
+
+
+def main(args=None):
+    """Run the plant node (ros2 run cmdf_ros plant --ros-args -p scenario:=...)."""
+    return common.run(PlantNode, 'plant', args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

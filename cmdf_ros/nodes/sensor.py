@@ -1,0 +1,186 @@
+"""
+The CMDF sensor node: one sensor of the network.
+
+On the measurement of step k it predicts, runs L consensus rounds exchanging (U, V) with its
+in-neighbours, corrects, and publishes x_{k|k} and Sigma^f_{k|k}. The arithmetic is
+core.cmdf.SensorFilter; the round buffering is bookkeeping.ConsensusDriver; this node only
+decodes, drives and publishes. Each round is mixed inside the subscription callback that
+delivers its last missing pair, so no timer sits on the hot path.
+
+Topics (relative, so ``-r __ns:=/x`` moves a whole network): subscribes s<i>/measurement and
+s<j>/consensus of every in-neighbour j; publishes s<i>/consensus, s<i>/estimate and the
+latched ready flag on ``ready`` once every expected endpoint is matched.
+"""
+
+from dataclasses import dataclass
+import time
+
+from rclpy.node import Node
+from rclpy.task import Future
+from std_msgs.msg import Float64MultiArray
+
+from . import common
+from .common import param
+from .. import codec
+from ..bookkeeping import ConsensusDriver
+from ..bookkeeping import EndpointBarrier
+from ..core.cmdf import SensorFilter
+from ..core.scenario import load_scenario
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """The sensor's parameters, read once at start."""
+
+    scenario: str = param('', 'Scenario YAML file (matrices, topology, L).',
+                          common.required_path)
+    sensor_id: int = param(0, '1-based id of this sensor in the scenario (required).',
+                           common.sensor_id)
+    consensus_rounds: int = param(-1, 'Consensus rounds L per step; -1 = the scenario value.',
+                                  common.at_least(-1))
+    steps: int = param(-1, 'Exit after this step; -1 = the scenario value, 0 = never.',
+                       common.at_least(-1))
+    round_deadline: float = param(
+        5.0, 'Seconds a round may wait for its in-neighbours before it is completed without '
+             'them (counted as dropped/degraded); 0 = wait forever.', common.at_least(0.0))
+    estimate_subscribers: int = param(
+        2, 'Subscribers the estimate topic must have matched before this sensor reports ready '
+           '(2 = plant in lockstep and monitor).', common.at_least(0))
+    ready_timeout: float = param(60.0, 'Seconds to wait for the start barrier; 0 = forever.',
+                                 common.at_least(0.0))
+
+
+class SensorNode(Node):
+    """One CMDF sensor."""
+
+    def __init__(self):
+        """Declare parameters, load the scenario, create endpoints and the start barrier."""
+        super().__init__('sensor', start_parameter_services=False)
+        self.done = Future()
+        self.exit_code = 0
+        cfg = common.declare_params(self, SensorParams)
+        scenario = load_scenario(cfg.scenario)
+        if cfg.sensor_id > scenario.N:
+            raise common.ParamError('sensor_id', f'must be in 1..{scenario.N} for '
+                                    f'{cfg.scenario}, got {cfg.sensor_id}')
+        self.cfg = cfg
+        self.sensor_id = i = cfg.sensor_id
+        self.L = common.resolve_L(cfg.consensus_rounds, scenario)
+        self.steps = common.resolve_steps(cfg.steps, scenario)
+        self.filter = SensorFilter(scenario, i, self.L)
+        self.neighbours = self.filter.neighbours
+        self._consensus = codec.ConsensusCodec(scenario.n, scenario.N)
+        self._measurement = codec.MeasurementCodec(scenario.sensors[i - 1].m, i)
+        self._estimate = codec.EstimateCodec(scenario.n, scenario.N)
+        self.driver = ConsensusDriver(self.filter, self.L, self._send_round,
+                                      self._send_estimate, deadline=cfg.round_deadline)
+        qos = common.RELIABLE_ALL
+        self.pub_round = self.create_publisher(
+            Float64MultiArray, common.sensor_topic(i, 'consensus'), qos)
+        self.pub_estimate = self.create_publisher(
+            Float64MultiArray, common.sensor_topic(i, 'estimate'), qos)
+        self.pub_ready = self.create_publisher(Float64MultiArray, common.READY_TOPIC,
+                                               common.LATCHED)
+        # raw=True: the codec checks and cuts the serialized bytes itself, which is several
+        # times cheaper than rclpy building a message object with its dims for each sample.
+        self.sub_measurement = self.create_subscription(
+            Float64MultiArray, common.sensor_topic(i, 'measurement'), self._on_measurement, qos,
+            raw=True)
+        # Consensus traffic is only needed when there are rounds to run.
+        links = self.neighbours if self.L > 0 else ()
+        self.subs_round = [
+            self.create_subscription(Float64MultiArray, common.sensor_topic(j, 'consensus'),
+                                     self._round_callback(j), qos, raw=True) for j in links]
+        barrier = EndpointBarrier()
+        barrier.expect(common.sensor_topic(i, 'measurement'),
+                       self.sub_measurement.get_publisher_count, 1)
+        barrier.expect(common.sensor_topic(i, 'estimate'),
+                       self.pub_estimate.get_subscription_count, cfg.estimate_subscribers)
+        if links:
+            barrier.expect(common.sensor_topic(i, 'consensus') + ' readers',
+                           self.pub_round.get_subscription_count, len(links))
+        for j, sub in zip(links, self.subs_round):
+            barrier.expect(common.sensor_topic(j, 'consensus'), sub.get_publisher_count, 1)
+        self._barrier = barrier
+        self._wait = common.start_wait(cfg.ready_timeout)
+        self._barrier_timer = self.create_timer(common.BARRIER_PERIOD, self._check_barrier)
+        self._deadline_timer = None
+        self.get_logger().info(
+            f'sensor {i} of {scenario.name}: N={scenario.N}, n={scenario.n}, L={self.L}, '
+            f'in-neighbours {list(self.neighbours)}, steps={self.steps or "unbounded"}')
+
+    # Start ----------------------------------------------------------------------------------
+
+    def _check_barrier(self):
+        now = time.monotonic()
+        if self._barrier.ready():
+            self.destroy_timer(self._barrier_timer)
+            self._barrier_timer = None
+            self.pub_ready.publish(codec.encode_ready(codec.ROLE_SENSOR, self.sensor_id))
+            self.get_logger().info(f'ready after {now - self._wait.began:.2f} s')
+            if self.cfg.round_deadline > 0:
+                # Low rate: it only notices rounds that are overdue by a large margin.
+                period = max(0.05, self.cfg.round_deadline / 4)
+                self._deadline_timer = self.create_timer(period, self.driver.check_deadline)
+            return
+        if self._wait.overdue(now):
+            self.get_logger().error('start barrier timed out; unmatched: '
+                                    + ', '.join(self._barrier.missing()))
+            self._stop(1)
+        elif self._wait.report_due(now):
+            self.get_logger().info('waiting for ' + ', '.join(self._barrier.missing()))
+
+    # Hot path -------------------------------------------------------------------------------
+
+    def _on_measurement(self, msg):
+        try:
+            meas = self._measurement.decode(msg)
+        except codec.CodecError as err:
+            self._malformed(err)
+            return
+        self.driver.on_measurement(meas.step, meas.y)
+
+    def _round_callback(self, j):
+        decode = self._consensus.decode
+        on_round = self.driver.on_round
+
+        def callback(msg):
+            try:
+                m = decode(msg, j)
+            except codec.CodecError as err:
+                self._malformed(err)
+                return
+            on_round(m.step, m.rnd, m.sender, (m.U, m.V))
+        return callback
+
+    def _send_round(self, step, rnd, pair):
+        self.pub_round.publish(self._consensus.encode_raw(step, rnd, self.sensor_id, *pair))
+
+    def _send_estimate(self, step, x, P, counters):
+        self.pub_estimate.publish(
+            self._estimate.encode_raw(step, self.sensor_id, time.time(), x, P, counters))
+        if self.steps and step >= self.steps:
+            faults = self.driver.counters.faults()
+            self.get_logger().info(f'done after step {step}'
+                                   + (f'; faults {faults}' if faults else ''))
+            self._stop(0)
+
+    def _malformed(self, err):
+        self.driver.counters.inc('malformed')
+        self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+
+    def _stop(self, code):
+        """Finish: let the last samples be acknowledged, then end the spin."""
+        self.exit_code = code
+        common.flush(self.pub_round, self.pub_estimate)
+        if not self.done.done():
+            self.done.set_result(code)
+
+
+def main(args=None):
+    """Run a sensor node (ros2 run cmdf_ros sensor --ros-args -p scenario:=... -p ...)."""
+    return common.run(SensorNode, 'sensor', args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
