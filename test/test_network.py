@@ -1,0 +1,326 @@
+"""
+The CMDF network over real DDS: separate processes started by cmdf-launch, no mock transport.
+
+Every run has its own ROS domain (held with the launcher's lock), host-only discovery and its
+logs under the test's tmp directory; every child has a timeout and is stopped in `finally`.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from cmdf_ros.core.indices import index_recursion
+from cmdf_ros.core.scenario import load_scenario
+from cmdf_ros.core.simulate import simulate
+from cmdf_ros.core.steady import steady_state
+import netutil
+from netutil import assert_close
+import pytest
+
+pytestmark = pytest.mark.network
+
+STEPS = 25
+RUN_TIMEOUT = 150.0
+BROKEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'scenarios_broken')
+FAULTS = ('dropped', 'duplicate', 'stale', 'mixed', 'foreign', 'malformed', 'degraded')
+
+
+def _check_run(rc, out, err, record, name, L, seed, steps):
+    """Check one finished cmdf-launch run against the core; return its records."""
+    assert rc == 0, f'cmdf-launch {name} L={L} failed ({rc}):\n{out}\n{err}'
+    scenario = load_scenario(netutil.scenario_path(name)).with_L(L)
+    records = netutil.read_record(record)
+    netutil.check_against_core(records, scenario, steps)
+    # The plant draws exactly what the offline simulation draws from the same seed.
+    truth, meas = simulate(scenario, steps, seed)
+    assert_close([r['truth'] for r in records], truth[1:], 'truth')
+    for r, ys in zip(records, meas):
+        for i, y in enumerate(ys, start=1):
+            assert_close(r['measurements'][str(i)], y, f'y_{i}')
+    for key, est in records[-1]['estimates'].items():
+        faults = {c: est['counters'][c] for c in FAULTS if est['counters'][c]}
+        assert not faults, f'sensor {key}: {faults}'
+        assert est['counters']['rounds'] == steps * L
+    return records
+
+
+@pytest.mark.parametrize('L', [1, 3, 5])
+def test_two_networks_at_once_equal_the_core_runner(tmp_path, L):
+    """
+    case5 and cv2d run at the same time, each in its own domain, with the same topic names.
+
+    At every step every sensor's x_hat and Sigma^f equal core.cmdf.run_network on the recorded
+    measurements to 1e-9 relative, and no protocol counter moved: the other network's traffic
+    (n = 1 against n = 4) never reached this one.
+    """
+    runs = {'case5': 11, 'cv2d': 12}
+    procs = {}
+    with netutil.domain() as dom_a, netutil.domain() as dom_b:
+        try:
+            for (name, seed), dom in zip(runs.items(), (dom_a, dom_b)):
+                record = tmp_path / f'{name}.jsonl'
+                argv = netutil.launch_argv(name, STEPS, record, dom, seed=seed, L=L,
+                                           timeout=RUN_TIMEOUT)
+                env = netutil.ros_env(dom, tmp_path / f'log_{name}')
+                procs[name] = (netutil.start(argv, env), record)
+            results = {name: netutil.finish(p, RUN_TIMEOUT + 30) + (record,)
+                       for name, (p, record) in procs.items()}
+        finally:
+            for p, _ in procs.values():
+                netutil.stop(p)
+    for name, (rc, out, err, record) in results.items():
+        _check_run(rc, out, err, record, name, L, runs[name], STEPS)
+
+
+def test_monitor_publishes_the_offline_indices(tmp_path):
+    """
+    monitor/indices (read with cmdf-echo) equal core.indices.index_recursion; also steady.
+
+    The network runs in the namespace /cmdf_test, so this also checks that every topic name
+    is relative (monitor/indices becomes /cmdf_test/monitor/indices).
+    """
+    name, steps, ns = 'cv2d', 20, '/cmdf_test'
+    scenario = load_scenario(netutil.scenario_path(name))
+    N = scenario.N
+    record = tmp_path / 'rec.jsonl'
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        echo = [sys.executable, '-m', 'cmdf_ros.tools.echo', '--domain-id', str(dom),
+                '--timeout', str(RUN_TIMEOUT)]
+        procs = []
+        try:
+            procs.append(netutil.start(echo + [f'{ns}/monitor/indices', '--count',
+                                               str(N * steps)], env))
+            procs.append(netutil.start(echo + [f'{ns}/monitor/steady', '--count', '1'], env))
+            argv = netutil.launch_argv(name, steps, record, dom, timeout=RUN_TIMEOUT,
+                                       extra=['--namespace', ns, '--indices-subscribers', '1'])
+            procs.append(netutil.start(argv, env))
+            rc, out, err = netutil.finish(procs[2], RUN_TIMEOUT + 30)
+            assert rc == 0, f'cmdf-launch failed ({rc}):\n{out}\n{err}'
+            echoed = [netutil.finish(p, 30) for p in procs[:2]]
+        finally:
+            for p in procs:
+                netutil.stop(p)
+    for erc, eout, eerr in echoed:
+        assert erc == 0, f'cmdf-echo failed ({erc}): {eerr}'
+    msgs = netutil.yaml_docs(echoed[0][1])
+    assert len(msgs) == N * steps
+    rec = index_recursion(scenario, steps)
+    seen = set()
+    for m in msgs:
+        assert m['layout'] == 'indices'
+        k, i = m['step'], m['sender']
+        seen.add((k, i))
+        for key in ('sigma', 'sigma_f', 'sigma_t'):
+            assert_close(m[key], getattr(rec, key)[k - 1, i - 1], f'{key} k={k} sensor {i}')
+        assert m['stats']['sigma_f_rel_err'] < 1e-12
+    assert seen == {(k, i) for k in range(1, steps + 1) for i in range(1, N + 1)}
+    records = netutil.read_record(record)
+    for r in records:
+        for key, ind in r['indices'].items():
+            assert_close(ind['sigma_t'], rec.sigma_t[r['k'] - 1, int(key) - 1], 'record sigma_t')
+    steady = netutil.yaml_docs(echoed[1][1])[0]
+    ss = steady_state(scenario)
+    assert steady['available'] == 1
+    for key in ('sigma', 'sigma_f', 'sigma_t', 'sigma_t_prior'):
+        assert_close(steady[key], getattr(ss, key), f'steady {key}')
+    assert_close(steady['trace_bound'], ss.trace_bound, 'trace_bound')
+
+
+def test_300_steps_lose_no_round_and_mix_none(tmp_path):
+    """A 300-step case5 run: every counter in the final /diagnostics is zero, all OK."""
+    name, steps = 'case5', 300
+    scenario = load_scenario(netutil.scenario_path(name))
+    record = tmp_path / 'rec.jsonl'
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        echo = netutil.start([sys.executable, '-m', 'cmdf_ros.tools.echo', '/diagnostics',
+                              '--domain-id', str(dom), '--timeout', str(RUN_TIMEOUT)], env)
+        try:
+            argv = netutil.launch_argv(name, steps, record, dom, seed=5, timeout=RUN_TIMEOUT)
+            rc, out, err = netutil.finish(netutil.start(argv, env), RUN_TIMEOUT + 30)
+        finally:
+            netutil.stop(echo)
+        _, diag_out, diag_err = netutil.finish(echo, 10)
+    _check_run(rc, out, err, record, name, scenario.L, 5, steps)
+    final = [d for d in netutil.yaml_docs(diag_out)
+             if all(s['values'].get('step') == str(steps) for s in d['status'])]
+    assert final, f'no /diagnostics of step {steps}; cmdf-echo stderr: {diag_err}'
+    statuses = final[-1]['status']
+    assert sorted(s['hardware_id'] for s in statuses) == [f'sensor_{i}' for i in range(1, 6)]
+    for s in statuses:
+        assert s['level'] == 'OK', s
+        for c in FAULTS:
+            assert s['values'][c] == '0', (s['name'], c, s['values'][c])
+        assert s['values']['rounds'] == str(steps * scenario.L)
+        assert s['values']['late_estimates'] == '0'
+
+
+def _one_line_error(res, prog):
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    ours = [line for line in lines if line.startswith(f'{prog}: error: ')]
+    assert res.returncode == 2, (res.returncode, res.stderr)
+    assert len(ours) == 1 and 'Traceback' not in res.stderr, res.stderr
+    return ours[0]
+
+
+def test_installed_layout_resolves_like_ros2_run(tmp_path):
+    """<prefix>/lib/cmdf_ros/<exe> via ament_index, and the installed sensor's error line."""
+    env = netutil.ros_env(0, tmp_path / 'log')
+    env.pop('PYTHONPATH')                         # the installed package, as ros2 run would
+    env['AMENT_PREFIX_PATH'] = sys.prefix
+    with netutil.domain() as dom:
+        env['ROS_DOMAIN_ID'] = str(dom)
+        code = ('from ament_index_python.packages import get_package_prefix; '
+                'print(get_package_prefix("cmdf_ros"))')
+        res = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
+                             text=True, timeout=60)
+        assert res.returncode == 0, res.stderr
+        prefix = res.stdout.strip()
+        for exe in ('plant', 'sensor', 'monitor', 'cmdf-launch', 'cmdf-echo', 'cmdf-analyze'):
+            path = os.path.join(prefix, 'lib', 'cmdf_ros', exe)
+            assert os.path.isfile(path) and os.access(path, os.X_OK), path
+        broken = os.path.join(BROKEN, 'disconnected.yaml')
+        res = subprocess.run([os.path.join(prefix, 'lib', 'cmdf_ros', 'sensor'), '--ros-args',
+                              '-p', f'scenario:={broken}', '-p', 'sensor_id:=1'],
+                             env=env, capture_output=True, text=True, timeout=60)
+    line = _one_line_error(res, 'sensor')
+    assert 'topology' in line, line
+
+
+@pytest.mark.parametrize('module, prog, args, expect', [
+    ('cmdf_ros.nodes.sensor', 'sensor', ['-p', 'scenario:={broken}/duplicate_key.yaml',
+                                         '-p', 'sensor_id:=1'], 'duplicate key'),
+    ('cmdf_ros.nodes.sensor', 'sensor', ['-p', 'scenario:={case5}', '-p', 'sensor_id:=9'],
+     'sensor_id: must be in 1..5'),
+    ('cmdf_ros.nodes.sensor', 'sensor', ['-p', 'scenario:={case5}', '-p', 'sensor_id:=1',
+                                         '-p', 'round_deadline:=5'], 'round_deadline'),
+    ('cmdf_ros.nodes.plant', 'plant', ['-p', 'scenario:={case5}', '-p', 'mode:=fast'],
+     'mode: must be one of'),
+    ('cmdf_ros.nodes.monitor', 'monitor', [], 'scenario: required'),
+])
+def test_nodes_reject_bad_input_with_one_line(tmp_path, module, prog, args, expect):
+    """A bad scenario or parameter: status 2 and one line naming the field, no traceback."""
+    subs = {'broken': BROKEN, 'case5': netutil.scenario_path('case5')}
+    args = [a.format(**subs) for a in args]
+    with netutil.domain() as dom:
+        res = subprocess.run([sys.executable, '-m', module, '--ros-args'] + args,
+                             env=netutil.ros_env(dom, tmp_path / 'log'), capture_output=True,
+                             text=True, timeout=60)
+    assert expect in _one_line_error(res, prog)
+
+
+@pytest.mark.parametrize('args, expect', [
+    (['{broken}/edge_self_loop.yaml'], 'topology.edges'),
+    (['{case5}', '--plot', 'x.jpg'], '--plot'),
+    (['{case5}', '--L', '-1'], '--L'),
+    (['{case5}', '--namespace', 'no_slash'], '--namespace'),
+])
+def test_launcher_validates_before_starting(tmp_path, args, expect):
+    """cmdf-launch refuses bad input with one line before any child starts."""
+    subs = {'broken': BROKEN, 'case5': netutil.scenario_path('case5')}
+    argv = [sys.executable, '-m', 'cmdf_ros.tools.launch'] + [a.format(**subs) for a in args]
+    with netutil.domain() as dom:
+        res = subprocess.run(argv, env=netutil.ros_env(dom, tmp_path / 'log'),
+                             capture_output=True, text=True, timeout=60)
+    assert expect in _one_line_error(res, 'cmdf-launch')
+    assert 'ROS_DOMAIN_ID' not in res.stderr       # nothing was started
+
+
+def test_launcher_reports_a_failing_child(tmp_path):
+    """A child that fails makes cmdf-launch stop the rest, name it and exit 1."""
+    params = tmp_path / 'bad.yaml'
+    # Valid for the launcher, rejected by the monitor (an integer where a double is declared).
+    params.write_text('monitor:\n  ros__parameters:\n    sigma_f_rtol: 1\n')
+    with netutil.domain() as dom:
+        argv = netutil.launch_argv('example1', 5, tmp_path / 'r.jsonl', dom, timeout=60,
+                                   extra=['--params-file', str(params)])
+        rc, out, err = netutil.finish(netutil.start(argv, netutil.ros_env(dom, tmp_path)), 90)
+    assert rc == 1, (rc, err)
+    assert 'monitor exited with status 2' in err
+    assert 'sigma_f_rtol' in err
+
+
+def _wait_for_lines(path, count, timeout, procs=()):
+    """Wait until the record has `count` lines (or fail, naming a process that died)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        for name, p in procs:
+            assert p.poll() is None, f'{name} exited with {p.poll()}'
+        if os.path.exists(path):
+            with open(path) as f:
+                if sum(1 for _ in f) >= count:
+                    return
+        time.sleep(0.1)
+    raise AssertionError(f'{path}: fewer than {count} lines after {timeout} s')
+
+
+def test_silent_and_degraded_sensors_are_reported(tmp_path):
+    """
+    Kill sensor 3 of case5 in mid-run (rate mode): /diagnostics says ERROR for it (silent).
+
+    Sensor 4, its only neighbour, completes its rounds at the deadline without it: WARN,
+    degraded (in case5 every U_j is the same, so Sigma^f itself still matches the analytic
+    one; with different sensors it would not, and the status would be ERROR, inconsistent).
+    The others keep reporting, though their own rounds may miss the deadline too.
+    """
+    from cmdf_ros.tools import launch
+
+    record = str(tmp_path / 'rec.jsonl')
+    params = tmp_path / 'p.yaml'
+    # A degraded step takes up to 5 deadlines; silence must be longer than that, or a
+    # sensor that merely lags its (also degraded) neighbours would count as silent.
+    params.write_text('/**:\n  ros__parameters:\n    round_deadline: 0.2\n'
+                      '    silence_timeout: 3.0\n    diagnostics_period: 0.5\n')
+    s = load_scenario(netutil.scenario_path('case5'))
+    args = launch.build_parser().parse_args([
+        netutil.scenario_path('case5'), '--steps', '0', '--mode', 'rate', '--rate', '20',
+        '--params-file', str(params)])
+    procs = {}
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        try:
+            echo = netutil.start([sys.executable, '-m', 'cmdf_ros.tools.echo', '/diagnostics',
+                                  '--domain-id', str(dom), '--timeout', '90'], env)
+            for name, argv in launch.node_commands(args, s, record):
+                procs[name] = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
+                                               stderr=subprocess.DEVNULL)
+            _wait_for_lines(record, 10, 60, procs.items())
+            procs['sensor_3'].kill()
+            time.sleep(5.5)
+        finally:
+            # The echo first: its last message must be from before the others stop.
+            netutil.stop(echo)
+            for p in procs.values():
+                netutil.stop(p)
+        _, out, err = netutil.finish(echo, 10)
+    last = {s['hardware_id']: s for s in netutil.yaml_docs(out)[-1]['status']}
+    assert last['sensor_3']['level'] == 'ERROR' and 'silent' in last['sensor_3']['message']
+    assert last['sensor_4']['level'] == 'WARN', last['sensor_4']
+    assert 'degraded' in last['sensor_4']['message']
+    assert int(last['sensor_4']['values']['degraded']) > 0
+    # The others keep reporting (their rounds wait on sensor 4's, so they may be degraded).
+    for key in ('sensor_1', 'sensor_2', 'sensor_5'):
+        assert 'silent' not in last[key]['message'], last[key]
+
+
+def test_ctrl_c_stops_every_child(tmp_path):
+    """SIGINT to cmdf-launch in mid-run: status 130, the table so far, no child left over."""
+    record = tmp_path / 'rec.jsonl'
+    with netutil.domain() as dom:
+        argv = netutil.launch_argv('example1', 0, record, dom, timeout=120,
+                                   extra=['--mode', 'rate', '--rate', '20'])
+        proc = netutil.start(argv, netutil.ros_env(dom, tmp_path / 'log'))
+        try:
+            _wait_for_lines(str(record), 5, 60)
+            proc.send_signal(signal.SIGINT)
+            rc, out, err = netutil.finish(proc, 30)
+        finally:
+            netutil.stop(proc)
+    assert rc == 130, (rc, err)
+    assert 'interrupted' in err
+    assert '"sensors"' in out
+    left = subprocess.run(['pgrep', '-f', str(record)], capture_output=True, text=True)
+    assert left.stdout.strip() == '', f'children left: {left.stdout}'
