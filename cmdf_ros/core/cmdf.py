@@ -98,6 +98,7 @@ class SensorFilter:
         row = scenario.W[sensor_id - 1]
         self.weights = {j + 1: float(row[j]) for j in range(scenario.N)
                         if row[j] > 0.0 or j == sensor_id - 1}
+        self._order = tuple(sorted(self.weights))
         self.x = np.array(scenario.x0, dtype=float)
         self.P = np.array(scenario.P0, dtype=float)
         self.k = 0
@@ -122,8 +123,20 @@ class SensorFilter:
 
     def mix_round(self, received):
         """Return the next round's pair from `received[j] = (U_j, V_j)`, self included."""
-        U = mix(self.weights, {j: uv[0] for j, uv in received.items()})
-        V = mix(self.weights, {j: uv[1] for j, uv in received.items()})
+        missing = [j for j in self._order if j not in received]
+        if missing:
+            raise KeyError(f'mix: no value from sender(s) {missing}')
+        U = V = None
+        # Ascending sender id, exactly the order of mix(): the hot path of every round, so it
+        # avoids mix()'s two temporary dicts.
+        for j in self._order:
+            w = self.weights[j]
+            Uj, Vj = received[j]
+            if U is None:
+                U, V = w * Uj, w * Vj
+            else:
+                U = U + w * Uj
+                V = V + w * Vj
         return 0.5 * (U + U.T), V
 
     def finish(self, U, V):
