@@ -68,8 +68,24 @@ def phi_terms(scenario, L=None):
     L = scenario.L if L is None else int(L)
     if L < 0:
         raise ValueError(f'L: must be >= 0, got {L}')
+    return phi_terms_from_coefficients(scenario, np.linalg.matrix_power(scenario.W, L), L)
+
+
+def phi_terms_from_coefficients(scenario, WL, L=-1):
+    """
+    Return the `PhiTerms` for fusion coefficients WL (N, N) in place of W^L.
+
+    After L rounds sensor i holds U^(L)_i = sum_j [WL]_ij U^(0)_j (and the same for V), whatever
+    weights produced WL: W^L in normal operation, or the product of the weights the sensors
+    actually used round by round when some pairs were missing. Every index then follows with
+    l^(L)_ij = [WL]_ij; `L` is only a label (-1: not a power of W).
+    """
     N = scenario.N
-    WL = np.linalg.matrix_power(scenario.W, L)
+    WL = np.asarray(WL, dtype=float)
+    if WL.shape != (N, N):
+        raise ValueError(f'coefficients: expected shape ({N}, {N}), got {WL.shape}')
+    if not np.all(np.isfinite(WL)):
+        raise ValueError('coefficients: not finite')
     A, B, C, D = sensor_terms(scenario)
     NL = N * WL
 
