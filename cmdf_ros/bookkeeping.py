@@ -76,10 +76,26 @@ class ConsensusDriver:
     ``deadline`` > 0 (seconds, measured by ``clock``) lets `check_deadline` complete a round
     whose messages are overdue, using the sensor's own pair in place of each missing one (the
     missing weight moves to the sensor itself, so the weights still sum to 1); 0 waits forever.
+
+    Liveness: an in-neighbour missing at a deadline from which no message of the running step
+    came at all is marked *absent*; from then on every round mixes without waiting for it (its
+    weight folded into the self weight, counted as ``degraded``) until a message from it
+    arrives, after which it is waited for again from the next step on (`absent`).
+
+    Fusion coefficients: every round message is a triple (U, V, c) with c the sender's
+    coefficient vector (N values, c^(0) = e_sender), mixed with the same effective weights as
+    U and V, so that U^(L)_i = sum_j [c_i^(L)]_j U^(0)_j whatever was missing. `coefficients`
+    is the row of the last finished step (zeros if some neighbour sent a plain pair (U, V)).
+
+    Rejoin: with ``rejoin=True`` a first measurement of a step k0 > 1 means that this sensor
+    was restarted in a running network: steps are held until `on_neighbour_estimate` hands it
+    an in-neighbour's posterior of a step s >= k0 - 1 (or `rejoin_fallback` gives x0, P0 at
+    k0 - 1); it then continues at step s + 1 and `rejoined` is (source id or 0, s).
+    ``hold=True`` queues measurements until `release` (the node's start barrier).
     """
 
     def __init__(self, filt, L, send_round, send_estimate, deadline=0.0,
-                 clock=time.monotonic, max_ahead=64):
+                 clock=time.monotonic, max_ahead=64, rejoin=False, hold=False):
         """Start idle, before step 1."""
         self.filt = filt
         self.sensor_id = filt.sensor_id
@@ -101,6 +117,17 @@ class ConsensusDriver:
         self._round_started = 0.0
         self._pending = {}        # (step, rnd) -> {sender: (step, rnd, pair)}
         self._measurements = deque()
+        N = filt.scenario.N
+        self._unit = np.eye(N)[self.sensor_id - 1]
+        self.coefficients = np.zeros(N)   # c_i^(L) of the last finished step
+        self.absent = {}          # in-neighbour -> None (absent) or the step it is back from
+        self._heard = {}          # in-neighbour -> last step of any message from it
+        self._expected = frozenset(self.neighbours)   # awaited in the running step
+        self._c_known = True
+        self.hold = bool(hold)
+        self.rejoin_enabled = bool(rejoin)
+        self.joining = None       # first measurement step of a rejoin not yet initialised
+        self.rejoined = None      # (source id or 0, step s) of the rejoin, once done
 
     @property
     def collecting(self):
@@ -116,6 +143,13 @@ class ConsensusDriver:
         if step <= self._queued:
             self.counters.inc('stale')
             return
+        if (self.rejoin_enabled and self._queued == 0 and self.finished == 0 and step > 1
+                and self.rejoined is None):
+            # The network runs already: this sensor was (re)started in the middle of it.
+            self.joining = step
+            self._queued = step
+            self._measurements.append((step, y))
+            return
         if step > self._queued + 1 and self._queued > 0:
             # A measurement never arrived; the steps in between are skipped.
             self.counters.inc('dropped', step - self._queued - 1)
@@ -124,12 +158,18 @@ class ConsensusDriver:
         self._pump()
 
     def on_round(self, step, rnd, sender, pair):
-        """Accept in-neighbour `sender`'s round-`rnd` pair of `step`."""
+        """Accept in-neighbour `sender`'s round-`rnd` pair of `step` (or triple (U, V, c))."""
         if sender not in self._neighbour_set or not 0 <= rnd < self.L:
             self.counters.inc('foreign')
             return
         key = (step, rnd)
         current = self.collecting
+        if step <= current[0] + self.max_ahead:
+            self._heard[sender] = max(self._heard.get(sender, 0), step)
+            if sender in self.absent and self.absent[sender] is None:
+                # Alive again: waited for from the next step that starts after this message.
+                running = self.step if self.busy else self.finished
+                self.absent[sender] = max(step, running + 1)
         if key < current:
             self.counters.inc('stale')
             return
@@ -144,8 +184,42 @@ class ConsensusDriver:
         if key != current or not self.busy:
             self.counters.inc('future')
             return
-        if len(slot) == len(self.neighbours):
+        if self._expected.issubset(slot):
             self._pump()
+
+    def on_neighbour_estimate(self, step, sender, x, P):
+        """Initialise a rejoining sensor from in-neighbour `sender`'s posterior of `step`."""
+        # Not while held: the start barrier can take seconds, and the copy must be of a step
+        # the network is at when this sensor can take part.
+        if (self.joining is None or self.hold or sender not in self._neighbour_set
+                or step < self.joining - 1):
+            return False
+        self._rejoin(step, x, P, sender)
+        return True
+
+    def rejoin_fallback(self):
+        """Initialise a rejoining sensor from x0, P0 at the step before its first measurement."""
+        if self.joining is None:
+            return False
+        s = self.filt.scenario
+        self._rejoin(self.joining - 1, s.x0, s.P0, 0)
+        return True
+
+    def _rejoin(self, step, x, P, source):
+        self.filt.reset(x, P, step)
+        self.joining = None
+        self.rejoined = (int(source), int(step))
+        self.finished = self.step = step
+        self._queued = max(self._queued, step)
+        self._measurements = deque((k, y) for k, y in self._measurements if k > step)
+        for key in [key for key in self._pending if key[0] <= step]:
+            del self._pending[key]
+        self._pump()
+
+    def release(self):
+        """End the hold: start the queued steps (the start barrier has opened)."""
+        self.hold = False
+        self._pump()
 
     def check_deadline(self, now=None):
         """Complete the running round if it is overdue; return True if it did."""
@@ -156,11 +230,13 @@ class ConsensusDriver:
             return False
         key = (self.step, self.rnd)
         slot = self._pending.pop(key, {})
-        missing = [j for j in self.neighbours if j not in slot]
+        missing = [j for j in self.neighbours if j in self._expected and j not in slot]
         self.counters.inc('dropped', len(missing))
-        self.counters.inc('degraded')
         for j in missing:
-            slot[j] = (key[0], key[1], self._own)
+            if self._heard.get(j, 0) < self.step:
+                self.absent[j] = None         # nothing at all from it in this step
+        # Absent ones are not waited for in the rounds left; late ones again next round.
+        self._expected = frozenset(j for j in self._expected if self.absent.get(j, 0) is not None)
         self._mix(key, slot)
         self._pump()
         return True
@@ -171,7 +247,7 @@ class ConsensusDriver:
         """Run everything that can run now: rounds whose inputs are complete, queued steps."""
         while True:
             if not self.busy:
-                if not self._measurements:
+                if not self._measurements or self.hold or self.joining is not None:
                     return
                 self._begin(*self._measurements.popleft())
                 continue
@@ -179,8 +255,8 @@ class ConsensusDriver:
                 self._finish()
                 continue
             key = (self.step, self.rnd)
-            slot = self._pending.get(key)
-            if slot is None or len(slot) < len(self.neighbours):
+            slot = self._pending.get(key, {})
+            if not self._expected.issubset(slot):
                 return
             del self._pending[key]
             if not self._mix(key, slot):
@@ -190,19 +266,42 @@ class ConsensusDriver:
         self.step = step
         self.rnd = 0
         self.busy = True
-        self._own = self.filt.begin_step(y)
+        for j, back in list(self.absent.items()):
+            if back is not None and back <= step:
+                del self.absent[j]
+        self._expected = frozenset(j for j in self.neighbours if j not in self.absent)
+        self._c_known = True
+        self._own = self.filt.begin_step(y) + (self._unit,)
         self._round_started = self._clock()
         if self.L > 0:
             self._send_round(step, 0, self._own)
 
     def _mix(self, key, slot):
-        """Mix the round `key` from `slot`; refuse (and count) pairs tagged with other rounds."""
+        """
+        Mix the round `key` from `slot`; refuse (and count) pairs tagged with other rounds.
+
+        A neighbour not awaited (absent) or missing is replaced by the sensor's own triple:
+        its weight is folded into the self weight, for U, V and c alike.
+        """
         if any((s, r) != key for s, r, _ in slot.values()):
             self.counters.inc('mixed')
             return False
-        received = {j: pair for j, (_, _, pair) in slot.items()}
-        received[self.sensor_id] = self._own
-        self._own = self.filt.mix_round(received)
+        own = self._own
+        received = {self.sensor_id: own}
+        for j in self.neighbours:
+            received[j] = slot[j][2] if j in slot and j in self._expected else own
+        if len(self._expected) < len(self.neighbours) or not self._expected.issubset(slot):
+            self.counters.inc('degraded')
+        c = None
+        weights = self.filt.weights
+        for j in sorted(weights):
+            item = received[j]
+            if len(item) < 3:
+                self._c_known = False
+                continue
+            term = weights[j] * item[2]
+            c = term if c is None else c + term
+        self._own = self.filt.mix_round({j: item[:2] for j, item in received.items()}) + (c,)
         self.rnd += 1
         self.counters.inc('rounds')
         self._round_started = self._clock()
@@ -211,7 +310,10 @@ class ConsensusDriver:
         return True
 
     def _finish(self):
-        x, P = self.filt.finish(*self._own)
+        x, P = self.filt.finish(*self._own[:2])
+        c = self._own[2]
+        self.coefficients = (np.array(c, dtype=float) if self._c_known and c is not None
+                             else np.zeros_like(self._unit))
         self.busy = False
         self.finished = self.step
         self._own = None
@@ -283,23 +385,32 @@ class StepCollector:
         """Expect every id in `ids` at every step."""
         self.ids = frozenset(int(i) for i in ids)
         self._seen = {}
+        self.absent = set()       # ids not waited for (silent past the estimate deadline)
 
     def add(self, step, sender):
         """Record `sender` at `step`; return True exactly when this completes the step."""
         if sender not in self.ids:
             return False
+        # Any estimate brings an absent sensor back: it is waited for again.
+        self.absent.discard(sender)
         got = self._seen.setdefault(step, set())
         if sender in got:
             return False
         got.add(sender)
-        return len(got) == len(self.ids)
+        return self.complete(step)
+
+    def mark_absent(self, ids):
+        """Stop waiting for `ids` until they report again; return True if `ids` was not empty."""
+        ids = set(ids) & self.ids
+        self.absent |= ids
+        return bool(ids)
 
     def complete(self, step):
-        """Tell whether every id has reported `step`."""
-        return len(self._seen.get(step, ())) == len(self.ids)
+        """Tell whether every id that is not absent has reported `step`."""
+        return (self.ids - self.absent).issubset(self._seen.get(step, ()))
 
     def missing(self, step):
-        """Return the ids that have not reported `step`, ascending."""
+        """Return the ids (absent ones included) that have not reported `step`, ascending."""
         return sorted(self.ids - self._seen.get(step, set()))
 
     def forget_through(self, step):
@@ -325,6 +436,13 @@ class StepAssembler:
         self._truth = {}
         self._estimates = {}
         self._first = {}
+        # id -> None (absent: not waited for) or the first step it is waited for again.
+        self.absent = {}
+
+    def _expected(self, step):
+        return [i for i in self.ids
+                if i not in self.absent or (self.absent[i] is not None
+                                            and self.absent[i] <= step)]
 
     def _touch(self, step, now):
         self._first.setdefault(step, now)
@@ -348,6 +466,9 @@ class StepAssembler:
         if sender in got:
             return 'duplicate'
         got[sender] = estimate
+        if sender in self.absent:
+            back = self.absent[sender]
+            self.absent[sender] = step if back is None else min(back, step)
         self._touch(step, now)
         return 'ok'
 
@@ -365,16 +486,26 @@ class StepAssembler:
         while True:
             k = self.next_step
             ests = self._estimates.get(k, {})
-            complete = k in self._truth and len(ests) == len(self.ids)
+            complete = k in self._truth and all(i in ests for i in self._expected(k))
             # Overdue when the oldest part waiting (of k or of a later step) is too old, so
             # that a step whose parts all went missing does not block the ones after it.
             overdue = (timeout is not None and now is not None and bool(self._first)
                        and now - min(self._first.values()) > timeout)
             if not complete and not overdue:
                 return out
+            if not complete:
+                # Whoever is missing from an overdue step is not waited for any more, until
+                # it reports again (then from the step it reported): one timeout, not one
+                # per step, for a dead sensor.
+                for i in self._expected(k):
+                    if i not in ests:
+                        self.absent[i] = None
             out.append((k, self._truth.pop(k, None), self._estimates.pop(k, {})))
             self._first.pop(k, None)
             self.next_step += 1
+            for i in [i for i, back in self.absent.items()
+                      if back is not None and back < self.next_step]:
+                del self.absent[i]
 
 
 class ErrorStats:
@@ -462,16 +593,20 @@ class RateMeter:
         return (len(self._times) - 1) / span
 
 
-def verdict(silent, sigma_f_error, sigma_f_rtol, overconfident, faults, relation=''):
+def verdict(silent, sigma_f_error, sigma_f_rtol, overconfident, faults, relation='',
+            health=''):
     """
     Return (level, message) of one sensor for /diagnostics.
 
-    ERROR when silent or when its reported Sigma^f differs from the analytic one by more than
+    ERROR when silent, numerically unhealthy (`health`: the problems found in its covariance
+    or its indices) or when its reported Sigma^f differs from the analytic one by more than
     `sigma_f_rtol` (a consensus fault); WARN when the filter is overconfident (Sigma^t is not
     <= Sigma^f) or degraded (protocol fault counters not zero); else OK.
     """
     if silent:
         return ERROR, 'silent: no estimate within the timeout'
+    if health:
+        return ERROR, f'numerical: {health}'
     if sigma_f_error is not None and not sigma_f_error <= sigma_f_rtol:
         return ERROR, (f'inconsistent: reported Sigma^f differs from the analytic one by '
                        f'{sigma_f_error:.3g} (relative, tolerance {sigma_f_rtol:g})')
@@ -481,3 +616,66 @@ def verdict(silent, sigma_f_error, sigma_f_rtol, overconfident, faults, relation
     if overconfident:
         return WARN, f'overconfident: Sigma^t is not <= Sigma^f ({relation})'
     return OK, f'ok ({relation})' if relation else 'ok'
+
+
+HEALTH_BITS = ('not finite', 'lost symmetry', 'not positive definite', 'growing without bound')
+"""Bits of the ``health`` value a sensor sends with its estimate (bit 0 first; 0 = ok)."""
+
+GROWTH_FACTOR = 2.0
+"""
+With an undetectable nominal model, Tr(P) above this factor times its smallest value so far
+counts as growing without bound (the model says it will never stop).
+"""
+
+
+_HEALTH_KEYS = (('NaN', 1), ('square', 1), ('symmetry', 2), ('positive definite', 4),
+                ('without bound', 8))
+
+
+def health_text(bits):
+    """Return the problems of a ``health`` bit mask joined by ', ' ('' for 0)."""
+    return ', '.join(name for b, name in enumerate(HEALTH_BITS) if int(bits) >> b & 1)
+
+
+class CovarianceWatch:
+    """
+    The numerical health of one covariance sequence (a sensor's P, or one analytic index).
+
+    Each step `check` runs core.health.check_covariance (finite, symmetric, positive
+    definite, Tr(P) / `reference_trace` below core.health.GROWTH_LIMIT) and, when the nominal
+    model is known to be undetectable (`unseen`: the unseen unstable modes of F, from
+    core.steady.unobservable_modes), reports growth as soon as Tr(P) exceeds `GROWTH_FACTOR`
+    times its minimum so far: such a covariance never stops growing, and waiting for the
+    absolute limit would take thousands of steps.
+    """
+
+    def __init__(self, reference_trace, unseen=(), name='P'):
+        """Watch a covariance whose scale is `reference_trace` (e.g. Tr(P0))."""
+        self.reference_trace = float(reference_trace)
+        self.unseen = tuple(unseen)
+        self.name = name
+        self.min_trace = float('inf')
+
+    def check(self, P):
+        """Return (bits, text) for P: 0 and '' when healthy."""
+        from .core.health import check_covariance
+
+        h = check_covariance(P, reference_trace=self.reference_trace, name=self.name)
+        bits = 0
+        problems = list(h.problems)
+        for text in problems:
+            for key, bit in _HEALTH_KEYS:
+                if key in text:
+                    bits |= bit
+        if bits & 1:
+            return bits, '; '.join(problems)
+        trace = float(np.trace(P))
+        self.min_trace = min(self.min_trace, trace)
+        if (self.unseen and not bits & 8 and trace > GROWTH_FACTOR * self.min_trace):
+            shown = ', '.join(f'{m.real:g}' if abs(m.imag) < 1e-12 else f'{m:g}'
+                              for m in self.unseen)
+            problems.append(f'{self.name}: growing without bound (trace {trace:.4g}, '
+                            f'{trace / self.min_trace:.3g} times its minimum; mode {shown} '
+                            'of F is not seen by the fused measurements: Assumption 4 fails)')
+            bits |= 8
+        return bits, '; '.join(problems)

@@ -18,10 +18,11 @@ Matrices are row-major; ``n`` is the state size, ``m_i`` sensor i's measurement 
 =============  ========================================================  =====================
 layout         segments (label: size [stride])                           header fields
 =============  ========================================================  =====================
-consensus      header: 3, U: n*n [n], V: n                               step, round, sender
+consensus      header: 3, U: n*n [n], V: n, c: N                         step, round, sender
 measurement    header: 2, y: m_i                                         step, sender
 truth          header: 2, x: n, y1: m_1, ..., yN: m_N                    step, sensors (N)
-estimate       header: 3, x: n, sigma_f: n*n [n], counters: C            step, sender, stamp
+estimate       header: 3, x: n, sigma_f: n*n [n], counters: C,           step, sender, stamp
+               coefficients: N, rejoin: 2, health: 1
 indices        header: 2, sigma, sigma_f, sigma_t: n*n [n] each,         step, sender
                stats: S
 steady         header: 3, sigma_prior, sigma, sigma_f_prior, sigma_f,    sensors (N), n,
@@ -30,7 +31,13 @@ steady         header: 3, sigma_prior, sigma, sigma_f_prior, sigma_f,    sensors
 ready          header: 2                                                 role, sender
 =============  ========================================================  =====================
 
+- ``consensus.c`` is the sender's fusion coefficient vector c^(m) (c^(0) = e_sender), mixed
+  with the same effective weights as U and V.
 - ``estimate.stamp`` is the sender's wall clock (seconds since the epoch) when it published.
+- ``estimate.coefficients`` is c_i^(L): U^(L)_i = sum_j c_j U^(0)_j (all zeros: unknown).
+- ``estimate.rejoin`` is (source, s) on the first estimate after a rejoin: the sensor started
+  from in-neighbour source's posterior of step s (source 0: from x0, P0); (0, 0) otherwise.
+- ``estimate.health`` is a bit mask of `cmdf_ros.bookkeeping.HEALTH_BITS` (0 = healthy).
 - ``estimate.counters`` are the sensor's protocol counters, in the order of
   `cmdf_ros.bookkeeping.COUNTER_NAMES` (C values).
 - ``indices.stats`` are, in the order of `STATS_NAMES` (S values): the relative Frobenius
@@ -85,9 +92,9 @@ HEADERS = {
 """Header field names of every layout, in order."""
 
 _FIXED_LABELS = {
-    ('header', 'U', 'V'): 'consensus',
+    ('header', 'U', 'V', 'c'): 'consensus',
     ('header', 'y'): 'measurement',
-    ('header', 'x', 'sigma_f', 'counters'): 'estimate',
+    ('header', 'x', 'sigma_f', 'counters', 'coefficients', 'rejoin', 'health'): 'estimate',
     ('header', 'sigma', 'sigma_f', 'sigma_t', 'stats'): 'indices',
     ('header',) + STEADY_KEYS + ('trace_bound',): 'steady',
     ('header',): 'ready',
@@ -310,24 +317,31 @@ class _Codec:
 # Consensus ----------------------------------------------------------------------------------
 
 class Consensus(NamedTuple):
-    """One consensus message: sender's round-`rnd` pair (U^(rnd), V^(rnd)) of step `step`."""
+    """One consensus message: sender's round-`rnd` (U^(rnd), V^(rnd), c^(rnd)) of `step`."""
 
     step: int
     rnd: int
     sender: int
     U: np.ndarray
     V: np.ndarray
+    c: np.ndarray = None
 
 
 class ConsensusCodec(_Codec):
-    """``consensus`` messages of state size n: encode(step, round, sender, U, V)."""
+    """
+    ``consensus`` messages of state size n: encode(step, round, sender, U, V, c=None).
+
+    `max_sender` is N, the number of sensors (the length of c); c=None sends e_sender.
+    """
 
     def __init__(self, n, max_sender):
         """Prebuild the layout, shared by every message of this size."""
         self.n = n = int(n)
-        self.max_sender = int(max_sender)
-        self._wire = _Wire('consensus', [('header', 3, 3), ('U', n * n, n), ('V', n, n)])
+        self.max_sender = N = int(max_sender)
+        self._wire = _Wire('consensus', [('header', 3, 3), ('U', n * n, n), ('V', n, n),
+                                         ('c', N, N)])
         self._u_end = 3 + n * n
+        self._v_end = self._u_end + n
         self._unpack = struct.Struct(f'<{self._wire.count}d').unpack_from
         self._offset = len(self._wire.prefix)
 
@@ -343,21 +357,31 @@ class ConsensusCodec(_Codec):
                 data = np.frombuffer(msg, dtype=np.float64, offset=self._offset)
                 n = self.n
                 return Consensus(int(step), int(rnd), int(sender),
-                                 data[3:self._u_end].reshape(n, n), data[self._u_end:])
+                                 data[3:self._u_end].reshape(n, n),
+                                 data[self._u_end:self._v_end], data[self._v_end:])
         return self._parse(w.data(msg, expect_sender), expect_sender)
 
-    def _values(self, step, rnd, sender, U, V):
-        return np.concatenate(((float(step), float(rnd), float(sender)), np.ravel(U),
-                               np.ravel(V)))
+    def _unit(self, sender, c):
+        if c is not None:
+            return np.asarray(c, dtype=np.float64)
+        out = np.zeros(self.max_sender)
+        if 1 <= sender <= self.max_sender:
+            out[int(sender) - 1] = 1.0
+        return out
 
-    def encode_raw(self, step, rnd, sender, U, V):
+    def _values(self, step, rnd, sender, U, V, c=None):
+        return np.concatenate(((float(step), float(rnd), float(sender)), np.ravel(U),
+                               np.ravel(V), np.ravel(self._unit(sender, c))))
+
+    def encode_raw(self, step, rnd, sender, U, V, c=None):
         """Return the serialized message (the hot path: no concatenation, no objects)."""
         out = b''.join((self._wire.prefix, struct.pack('<3d', step, rnd, sender),
                         np.asarray(U, dtype=np.float64).tobytes(),
-                        np.asarray(V, dtype=np.float64).tobytes()))
+                        np.asarray(V, dtype=np.float64).tobytes(),
+                        self._unit(sender, c).tobytes()))
         if len(out) != self._wire.nbytes:
-            raise CodecError('consensus', 'U/V', f'expected {self.n}x{self.n} and {self.n} '
-                             'values', sender)
+            raise CodecError('consensus', 'U/V/c', f'expected {self.n}x{self.n}, {self.n} and '
+                             f'{self.max_sender} values', sender)
         return out
 
     def _parse(self, data, expect_sender):
@@ -370,10 +394,10 @@ class ConsensusCodec(_Codec):
             _integer(step, 'consensus', 'step', sender, 1)
             _integer(rnd, 'consensus', 'round', sender, 0)
         sender = int(sender)
-        _finite(data[3:], 'consensus', 'U/V', sender)
+        _finite(data[3:], 'consensus', 'U/V/c', sender)
         n = self.n
         return Consensus(int(step), int(rnd), sender, data[3:self._u_end].reshape(n, n),
-                         data[self._u_end:])
+                         data[self._u_end:self._v_end], data[self._v_end:])
 
 
 # Measurement --------------------------------------------------------------------------------
@@ -446,7 +470,7 @@ class TruthCodec(_Codec):
 # Estimate -----------------------------------------------------------------------------------
 
 class Estimate(NamedTuple):
-    """A sensor's posterior x_{k|k}, Sigma^f_{k|k}, its counters and publish time."""
+    """A sensor's posterior x_{k|k}, Sigma^f_{k|k}, counters, publish time, c_i^(L), rejoin."""
 
     step: int
     sender: int
@@ -454,23 +478,36 @@ class Estimate(NamedTuple):
     x: np.ndarray
     sigma_f: np.ndarray
     counters: dict
+    coefficients: np.ndarray = None
+    rejoin: tuple = (0, 0)
+    health: int = 0
 
 
 class EstimateCodec(_Codec):
-    """``estimate`` messages of state size n: encode(step, sender, stamp, x, sigma_f, counters)."""
+    """
+    ``estimate`` messages of state size n.
+
+    encode(step, sender, stamp, x, sigma_f, counters, coefficients=None, rejoin=(0, 0),
+    health=0); `max_sender` is N (the length of coefficients; None sends zeros: unknown).
+    """
 
     def __init__(self, n, max_sender):
         """Prebuild the layout."""
         self.n = n = int(n)
-        self.max_sender = int(max_sender)
+        self.max_sender = N = int(max_sender)
         C = len(COUNTER_NAMES)
         self._wire = _Wire('estimate', [('header', 3, 3), ('x', n, n), ('sigma_f', n * n, n),
-                                        ('counters', C, C)])
+                                        ('counters', C, C), ('coefficients', N, N),
+                                        ('rejoin', 2, 2), ('health', 1, 1)])
+        self._c_start = 3 + n + n * n + C
 
-    def _values(self, step, sender, stamp, x, sigma_f, counters):
+    def _values(self, step, sender, stamp, x, sigma_f, counters, coefficients=None,
+                rejoin=(0, 0), health=0):
         # `counters` maps every name of COUNTER_NAMES to a count.
+        c = np.zeros(self.max_sender) if coefficients is None else np.ravel(coefficients)
         return np.concatenate(((float(step), float(sender), float(stamp)), np.ravel(x),
-                               np.ravel(sigma_f), [float(counters[c]) for c in COUNTER_NAMES]))
+                               np.ravel(sigma_f), [float(counters[c]) for c in COUNTER_NAMES],
+                               c, [float(rejoin[0]), float(rejoin[1]), float(health)]))
 
     def decode_header(self, msg, expect_sender=None):
         """Return (step, sender) only: the layout and header are checked, the body is not."""
@@ -485,9 +522,15 @@ class EstimateCodec(_Codec):
         _finite(data[2:], 'estimate', 'x/sigma_f/counters', sender)
         x = data[3:3 + n]
         sf = data[3 + n:3 + n + n * n].reshape(n, n)
-        counts = data[3 + n + n * n:]
+        c0 = self._c_start
+        counts = data[3 + n + n * n:c0]
+        c1 = c0 + self.max_sender
+        source = _integer(data[c1], 'estimate', 'rejoin', sender, 0, self.max_sender)
+        since = _integer(data[c1 + 1], 'estimate', 'rejoin', sender, 0)
+        health = _integer(data[c1 + 2], 'estimate', 'health', sender, 0)
         return Estimate(step, sender, float(data[2]), x.copy(), sf.copy(),
-                        {c: int(v) for c, v in zip(COUNTER_NAMES, counts)})
+                        {c: int(v) for c, v in zip(COUNTER_NAMES, counts)},
+                        data[c0:c1].copy(), (source, since), health)
 
 
 # Indices ------------------------------------------------------------------------------------

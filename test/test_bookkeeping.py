@@ -291,3 +291,100 @@ def test_verdict_levels():
     assert bk.verdict(False, 0.0, 1e-6, False, {}, 'Sigma <= Sigma^f') == (
         bk.OK, 'ok (Sigma <= Sigma^f)')
     assert set(bk.FAULT_COUNTERS) == set(bk.COUNTER_NAMES) - {'rounds', 'future'}
+
+
+def test_coefficients_follow_the_weights_actually_used():
+    """c_i^(L) mixes like U: W^L rows normally, the self-folded weights at a deadline."""
+    s = _scenario('example1', 2)
+    _, meas = simulate(s, 3, seed=1)
+    bus = _run_bus(s, meas, seed=4, burst=False)
+    WL = np.linalg.matrix_power(s.W, s.L)
+    for i, d in bus.drivers.items():
+        assert np.allclose(d.coefficients, WL[i - 1], rtol=0, atol=1e-15)
+    d, sent, estimates, now = _single(L=1)
+    d.on_measurement(1, np.array([0.5]))
+    d.on_round(1, 0, 1, (np.eye(1), np.ones(1), np.array([1.0, 0.0, 0.0])))
+    now[0] = 5.0
+    assert d.check_deadline()
+    w = d.filt.weights
+    assert np.allclose(d.coefficients, [w[1], w[2] + w[3], 0.0])
+
+
+def test_absent_neighbour_is_not_waited_for_until_it_speaks_again():
+    """After a deadline without any message of the step, a neighbour is absent (no waiting)."""
+    d, sent, estimates, now = _single(L=2)
+    d.on_measurement(1, np.array([0.5]))
+    d.on_round(1, 0, 1, _pair())
+    now[0] = 2.0
+    assert d.check_deadline()                 # 3 sent nothing in step 1: absent
+    assert d.absent == {3: None} and sent[-1] == (1, 1)
+    d.on_round(1, 1, 1, _pair())              # round 1 completes without waiting for 3
+    assert estimates == [1] and d.counters['dropped'] == 1
+    assert d.counters['degraded'] == 2
+    d.on_measurement(2, np.array([0.4]))
+    d.on_round(2, 0, 1, _pair())
+    d.on_round(2, 0, 3, _pair())              # 3 is alive: waited for from step 3 on
+    assert d.absent == {3: 3}
+    d.on_round(2, 1, 1, _pair())
+    assert estimates == [1, 2]
+    d.on_measurement(3, np.array([0.3]))
+    d.on_round(3, 0, 1, _pair())
+    assert sent[-1] == (3, 0)                 # waits for 3 again
+    d.on_round(3, 0, 3, _pair())
+    assert sent[-1] == (3, 1) and d.absent == {}
+
+
+def test_rejoin_starts_from_a_neighbour_estimate():
+    """A first measurement of step > 1 holds until a neighbour's posterior is handed over."""
+    s = _scenario('example1', 1)
+    got = []
+    d = bk.ConsensusDriver(SensorFilter(s, 2), 1, lambda *a: None,
+                           lambda step, x, P, c: got.append(step), rejoin=True, hold=True)
+    d.on_measurement(7, np.array([0.5]))
+    assert d.joining == 7
+    assert not d.on_neighbour_estimate(6, 1, np.zeros(1), np.eye(1))   # held: not yet
+    d.release()
+    assert not d.on_neighbour_estimate(5, 1, np.zeros(1), np.eye(1))   # too old
+    assert d.on_neighbour_estimate(7, 3, np.ones(1), 2 * np.eye(1))
+    assert d.rejoined == (3, 7) and d.finished == 7 and d.collecting == (8, 0)
+    assert np.array_equal(d.filt.P, 2 * np.eye(1))
+    d.on_measurement(8, np.array([0.1]))
+    d.on_round(8, 0, 1, _pair())
+    d.on_round(8, 0, 3, _pair())
+    assert got == [8]
+
+
+def test_covariance_watch_reports_growth_of_an_undetectable_model():
+    """Growth beyond twice the minimum trace is reported when the model says it never stops."""
+    w = bk.CovarianceWatch(2.0, unseen=(1.0,), name='P')
+    assert w.check(np.eye(2)) == (0, '')
+    bits, text = w.check(3 * np.eye(2))
+    assert bits == 8 and 'growing without bound' in text and bk.health_text(bits) == (
+        'growing without bound')
+    assert bk.CovarianceWatch(2.0).check(3 * np.eye(2))[0] == 0
+    assert bk.CovarianceWatch(2.0).check(np.array([[1.0, np.nan], [0.0, 1.0]]))[0] & 1
+    assert bk.verdict(False, 0.0, 1e-6, False, {}, health='P: x')[0] == bk.ERROR
+
+
+def test_step_collector_and_assembler_skip_absent_sensors():
+    """The plant and the monitor wait for a dead sensor once, then not until it reports."""
+    c = bk.StepCollector([1, 2, 3])
+    c.add(1, 1)
+    c.add(1, 2)
+    assert not c.complete(1) and c.mark_absent([3]) and c.complete(1)
+    assert c.add(2, 1) is False and c.add(2, 2) is True
+    c.add(5, 3)                                # back: waited for again
+    assert not c.complete(6)
+    a = bk.StepAssembler([1, 2])
+    for k in (1, 2, 3):
+        a.add_truth(k, f't{k}', now=0.0)
+    a.add_estimate(1, 1, 'e11', now=0.0)
+    assert a.pop_ready(now=1.0, timeout=5.0) == []
+    assert a.pop_ready(now=6.0, timeout=5.0) == [(1, 't1', {1: 'e11'})]
+    a.add_estimate(2, 1, 'e21', now=6.1)
+    assert a.pop_ready(now=6.1, timeout=5.0) == [(2, 't2', {1: 'e21'})]
+    a.add_estimate(4, 2, 'e42', now=6.2)       # 2 comes back at step 4: not waited for at 3
+    a.add_estimate(3, 1, 'e31', now=6.2)
+    assert a.pop_ready(now=6.2, timeout=5.0) == [(3, 't3', {1: 'e31'})]
+    a.add_truth(4, 't4', now=6.3)
+    assert a.pop_ready(now=6.3, timeout=5.0) == []   # step 4 waits for both again

@@ -33,12 +33,17 @@ def test_consensus_round_trip_is_exact():
     c = codec.ConsensusCodec(n, max_sender=6)
     msg = c.encode(12, 3, 5, U, V)
     assert isinstance(msg.data, array.array)
-    assert [d.label for d in msg.layout.dim] == ['header', 'U', 'V']
-    assert [d.size for d in msg.layout.dim] == [3, 16, 4]
-    assert [d.stride for d in msg.layout.dim] == [3, 4, 4]
+    assert [d.label for d in msg.layout.dim] == ['header', 'U', 'V', 'c']
+    assert [d.size for d in msg.layout.dim] == [3, 16, 4, 6]
+    assert [d.stride for d in msg.layout.dim] == [3, 4, 4, 6]
     m = c.decode(msg, expect_sender=5)
     assert (m.step, m.rnd, m.sender) == (12, 3, 5)
     assert np.array_equal(m.U, U) and np.array_equal(m.V, V)
+    assert m.c.tolist() == [0.0, 0.0, 0.0, 0.0, 1.0, 0.0]      # c^(0) = e_sender by default
+    coeffs = np.array([0.1, 0.2, 0.3, 0.0, 0.4, 0.0])
+    raw = c.encode_raw(12, 3, 5, U, V, coeffs)
+    assert np.array_equal(c.decode(raw, 5).c, coeffs)
+    assert np.array_equal(c.decode(c.encode(12, 3, 5, U, V, coeffs), 5).c, coeffs)
     assert codec.identify(msg) == 'consensus'
 
 
@@ -47,7 +52,7 @@ def test_generic_split_uses_labels_and_strides():
     U = np.arange(9.0).reshape(3, 3)
     msg = codec.ConsensusCodec(3, 3).encode(1, 0, 2, U, np.ones(3))
     parts = codec.split(msg)
-    assert list(parts) == ['header', 'U', 'V']
+    assert list(parts) == ['header', 'U', 'V', 'c']
     assert parts['U'].shape == (3, 3) and np.array_equal(parts['U'], U)
     assert parts['header'].tolist() == [1.0, 0.0, 2.0]
 
@@ -82,6 +87,12 @@ def test_estimate_round_trip_with_counters():
     described = codec.describe(msg)
     assert described['layout'] == 'estimate' and described['counters'] == counters
     assert described['sigma_f'] == P.tolist()
+    assert got.coefficients.tolist() == [0.0] * 5 and got.rejoin == (0, 0) and got.health == 0
+    coeffs = np.array([0.2, 0.0, 0.3, 0.5, 0.0])
+    raw = e.encode_raw(7, 4, 1.0, np.arange(3.0), P, counters, coeffs, (2, 6), 8)
+    got = e.decode(raw, 4)
+    assert np.array_equal(got.coefficients, coeffs) and got.rejoin == (2, 6)
+    assert got.health == 8
 
 
 def test_indices_round_trip_allows_nan_stats():
@@ -133,14 +144,21 @@ def _consensus_msg():
 
 @pytest.mark.parametrize('change, field', [
     (dict(dims=[('header', 3, 3), ('U', 4, 2)]), 'consensus.layout'),
-    (dict(dims=[('header', 3, 3), ('W', 4, 2), ('V', 2, 2)]), 'consensus.U'),
-    (dict(dims=[('header', 3, 3), ('U', 3, 2), ('V', 3, 2)]), 'consensus.U'),
-    (dict(data=[3.0, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0]), 'consensus.data'),
-    (dict(data=[3.5, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0]), 'consensus.header.step'),
-    (dict(data=[0.0, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0]), 'consensus.header.step'),
-    (dict(data=[3.0, -1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0]), 'consensus.header.round'),
-    (dict(data=[3.0, 1.0, 3.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0]), 'consensus.header.sender'),
-    (dict(data=[3.0, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, float('inf'), 1.0]), 'consensus.U/V'),
+    (dict(dims=[('header', 3, 3), ('W', 4, 2), ('V', 2, 2), ('c', 4, 4)]), 'consensus.U'),
+    (dict(dims=[('header', 3, 3), ('U', 3, 2), ('V', 3, 2), ('c', 4, 4)]), 'consensus.U'),
+    (dict(data=[3.0, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0]), 'consensus.data'),
+    (dict(data=[3.5, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0]),
+     'consensus.header.step'),
+    (dict(data=[0.0, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0]),
+     'consensus.header.step'),
+    (dict(data=[3.0, -1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0]),
+     'consensus.header.round'),
+    (dict(data=[3.0, 1.0, 3.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0]),
+     'consensus.header.sender'),
+    (dict(data=[3.0, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, float('inf'), 1.0, 0.0, 1.0, 0.0, 0.0]),
+     'consensus.U/V/c'),
+    (dict(data=[3.0, 1.0, 2.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, float('nan'), 0.0, 0.0]),
+     'consensus.U/V/c'),
     (dict(offset=1), 'consensus.layout.data_offset'),
 ])
 def test_consensus_rejects_malformed(change, field):
@@ -164,11 +182,11 @@ def test_decoders_reject_another_layout():
 
 def test_split_rejects_inconsistent_sizes():
     """The generic splitter checks that the segments cover the data exactly."""
-    msg = _mutated(_consensus_msg(), dims=[('header', 3, 3), ('U', 4, 2), ('V', 5, 5)])
-    with pytest.raises(codec.CodecError, match='V: segment of 5 values runs past'):
+    msg = _mutated(_consensus_msg(), dims=[('header', 3, 3), ('U', 4, 2), ('V', 7, 7)])
+    with pytest.raises(codec.CodecError, match='V: segment of 7 values runs past'):
         codec.split(msg)
     msg = _mutated(_consensus_msg(), dims=[('header', 3, 3), ('U', 4, 2)])
-    with pytest.raises(codec.CodecError, match='segments cover 7 values but data has 9'):
+    with pytest.raises(codec.CodecError, match='segments cover 7 values but data has 13'):
         codec.split(msg)
 
 

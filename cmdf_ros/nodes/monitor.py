@@ -30,9 +30,11 @@ from . import common
 from .common import param
 from .. import codec
 from ..bookkeeping import COUNTER_NAMES
+from ..bookkeeping import CovarianceWatch
 from ..bookkeeping import EndpointBarrier
 from ..bookkeeping import ErrorStats
 from ..bookkeeping import FAULT_COUNTERS
+from ..bookkeeping import health_text
 from ..bookkeeping import RateMeter
 from ..bookkeeping import StepAssembler
 from ..bookkeeping import verdict
@@ -40,6 +42,7 @@ from ..core import indices
 from ..core.errors import NotStabilisableError
 from ..core.scenario import load_scenario
 from ..core.steady import steady_state
+from ..core.steady import unobservable_modes
 
 _LEVEL_BYTES = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR)
 
@@ -92,6 +95,15 @@ class MonitorNode(Node):
         N, n = self.N, self.n = scenario.N, scenario.n
         self.ids = tuple(range(1, N + 1))
         self.terms = indices.phi_terms(self.scenario)
+        tr0 = float(np.trace(scenario.P0))
+        # Numerical health of the analytic Sigma^f of every sensor (and of what it reports).
+        self.watches = [CovarianceWatch(tr0, unobservable_modes(scenario.F,
+                                                                self.terms.phi_f[a]),
+                                        name='Sigma^f') for a in range(N)]
+        self.health = dict.fromkeys(range(1, N + 1), '')
+        self._late = {}                                 # id -> {step: stale estimate}
+        self._caught = {}                               # this step's catch-ups, for the record
+        self._history = {}                              # step -> state (the last 256)
         start = np.broadcast_to(scenario.P0, (N, n, n))
         self.state = {'sigma': start.copy(), 'sigma_f': start.copy(), 'sigma_t': start.copy()}
         self.assembler = StepAssembler(self.ids)
@@ -190,6 +202,10 @@ class MonitorNode(Node):
             status = self.assembler.add_estimate(est.step, i, est, now)
             if status == 'stale':
                 self.late[i] += 1
+                if i in self.assembler.absent and len(self._late.get(i, ())) < 256:
+                    # A sensor coming back (e.g. rejoining) after its steps were handed out:
+                    # its rows are needed to carry its indices to the next step it makes.
+                    self._late.setdefault(i, {})[est.step] = est
             elif status == 'ok':
                 self._process(now)
         return callback
@@ -209,17 +225,116 @@ class MonitorNode(Node):
     # One step -------------------------------------------------------------------------------
 
     def _process(self, now, timeout=None):
+        # Always with the silence timeout: a step that lacks a dead sensor's estimate is handed
+        # out when it is overdue, and the dead sensor is not waited for after that.
+        timeout = self.cfg.silence_timeout if self.cfg.silence_timeout > 0 else timeout
         for k, truth, ests in self.assembler.pop_ready(now, timeout):
             self._step(k, truth, ests)
             if self.steps and k >= self.steps:
                 self._finish()
                 return
 
+    def _terms(self, ests):
+        """Return the Phi terms of the fusion coefficients the sensors report for this step."""
+        WL = self.terms.WL
+        C = WL.copy()
+        for i, est in ests.items():
+            row = est.coefficients
+            if row is not None and row.any():       # all zeros: not known, assume W^L
+                C[i - 1] = row
+        # In normal operation C is W^L to rounding: the cached terms (exactly index_recursion).
+        if np.abs(C - WL).max() <= 1e-12:
+            return self.terms
+        return indices.phi_terms_from_coefficients(self.scenario, C, self.L)
+
+    def _rejoins(self, k, ests):
+        """Start the indices of a rejoined sensor from those of the sensor it copied."""
+        for i, est in ests.items():
+            source, since = est.rejoin
+            if not since:
+                continue
+            a = i - 1
+            for key in ('sigma', 'sigma_f', 'sigma_t'):
+                mat = self.state[key].copy()
+                mat[a] = mat[source - 1] if source else self.scenario.P0
+                self.state[key] = mat
+            self.get_logger().info(
+                f'step {k}: sensor {i} rejoined from '
+                + (f"sensor {source}'s estimate of step {since}" if source else
+                   f'x0, P0 at step {since} (indices assume P0: not exact)'))
+
+    def _catch_up(self, k, i):
+        """
+        Carry sensor i's indices over steps it reported too late for (after a rejoin).
+
+        From its rejoin source's indices at the rejoin step s, through k - 1, with the
+        coefficient rows of its late estimates; exact when every late estimate came.
+        """
+        late = self._late.pop(i, {})
+        self._caught[i] = late
+        starts = [(t, e.rejoin) for t, e in late.items() if e.rejoin[1] and t < k]
+        if not starts:
+            return
+        t0, (source, since) = max(starts)
+        base = self._history.get(since)
+        if base is None:
+            return
+        a = i - 1
+        cur = {key: base[key].copy() for key in base}
+        for key in cur:
+            cur[key][a] = cur[key][source - 1] if source else self.scenario.P0
+        for t in range(since + 1, k):
+            C = self.terms.WL.copy()
+            if t in late and late[t].coefficients.any():
+                C[a] = late[t].coefficients
+            res = indices.index_step(self.scenario,
+                                     indices.phi_terms_from_coefficients(self.scenario, C),
+                                     cur['sigma'], cur['sigma_f'], cur['sigma_t'])
+            for key in cur:
+                cur[key][a] = res[key][a]
+        for key in cur:
+            mat = self.state[key].copy()
+            mat[a] = cur[key][a]
+            self.state[key] = mat
+        self.get_logger().info(f'step {k}: sensor {i} rejoined at step {t0} from '
+                               + (f'sensor {source}' if source else 'x0, P0')
+                               + f'; indices carried over steps {since + 1}..{k - 1}')
+
     def _step(self, k, truth, ests):
-        res = indices.index_step(self.scenario, self.terms, self.state['sigma'],
-                                 self.state['sigma_f'], self.state['sigma_t'])
+        self._caught = {}
+        for i in ests:
+            if i in self._late:
+                self._catch_up(k, i)
+        self._rejoins(k, ests)
+        old = self.state
+        res = indices.index_step(self.scenario, self._terms(ests), old['sigma'],
+                                 old['sigma_f'], old['sigma_t'])
         sigma, sigma_f, sigma_t = res['sigma'], res['sigma_f'], res['sigma_t']
+        # A sensor that did not report this step keeps its indices of the last step it did.
+        frozen = [i - 1 for i in self.ids if i not in ests]
+        if frozen:
+            sigma, sigma_f, sigma_t = sigma.copy(), sigma_f.copy(), sigma_t.copy()
+            sigma[frozen] = old['sigma'][frozen]
+            sigma_f[frozen] = old['sigma_f'][frozen]
+            sigma_t[frozen] = old['sigma_t'][frozen]
+        # Numerical health: a non-finite index is frozen too (never NaN in the record).
+        for a in range(self.N):
+            if a in frozen:
+                continue
+            bits, text = self.watches[a].check(sigma_f[a])
+            est = ests.get(a + 1)
+            if est is not None and est.health:
+                text = '; '.join(t for t in (text, f'the sensor reports P '
+                                             f'{health_text(est.health)}') if t)
+            self.health[a + 1] = text
+            if not (np.isfinite(sigma[a]).all() and np.isfinite(sigma_t[a]).all()
+                    and np.isfinite(sigma_f[a]).all()):
+                sigma[a], sigma_f[a], sigma_t[a] = (old['sigma'][a], old['sigma_f'][a],
+                                                    old['sigma_t'][a])
+                self.health[a + 1] = text or 'an index is not finite (frozen)'
         self.state = {'sigma': sigma, 'sigma_f': sigma_f, 'sigma_t': sigma_t}
+        self._history[k] = self.state
+        self._history.pop(k - 256, None)
         self.k = k
         overconfident = ~np.isin(indices.loewner(sigma_t, sigma_f), ('<=', '='))
         # Every sensor at once: one numpy call per quantity, not one per sensor.
@@ -262,7 +377,7 @@ class MonitorNode(Node):
                                                     latest.get('max_sigma_f_rel_err', 0.0))
             level, _ = verdict(self.silent[i], latest.get('sigma_f_rel_err'),
                                self.cfg.sigma_f_rtol, latest['overconfident'],
-                               _faults(latest.get('counters', {})))
+                               _faults(latest.get('counters', {})), health=self.health[i])
             stats = {'sigma_f_rel_err': rel_err[a], 'sq_err': sq[a], 'mse': mse[a],
                      'nees': nees[a], 'nees_t': nees_t[a], 'level': level}
             if publish:
@@ -273,12 +388,22 @@ class MonitorNode(Node):
                 if est is not None:
                     record['estimates'][key] = {'x': est.x.tolist(),
                                                 'sigma_f': est.sigma_f.tolist(),
-                                                'stamp': est.stamp, 'counters': est.counters}
+                                                'stamp': est.stamp, 'counters': est.counters,
+                                                'coefficients': est.coefficients.tolist(),
+                                                'rejoin': list(est.rejoin),
+                                                'health': est.health}
                 record['indices'][key] = {'sigma': sigma[a].tolist(),
                                           'sigma_f': sigma_f[a].tolist(),
                                           'sigma_t': sigma_t[a].tolist()}
                 record['stats'][key] = {name: _plain(v) for name, v in stats.items()}
+                if self.health[i]:
+                    record.setdefault('health', {})[key] = self.health[i]
         if record is not None:
+            for i, late in self._caught.items():
+                record.setdefault('late_estimates', {})[str(i)] = [
+                    {'k': t, 'x': e.x.tolist(), 'sigma_f': e.sigma_f.tolist(),
+                     'coefficients': e.coefficients.tolist(), 'rejoin': list(e.rejoin)}
+                    for t, e in sorted(late.items())]
             self._record.write(json.dumps(record) + '\n')
             self._record.flush()
 
@@ -297,7 +422,7 @@ class MonitorNode(Node):
                                             latest['sigma_t'])
                 level, message = verdict(self.silent[i], latest.get('sigma_f_rel_err'),
                                          self.cfg.sigma_f_rtol, latest['overconfident'],
-                                         faults, relation)
+                                         faults, relation, self.health[i])
                 level = _LEVEL_BYTES[level]
             else:
                 level = DiagnosticStatus.STALE

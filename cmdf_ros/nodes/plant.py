@@ -15,6 +15,7 @@ y_{i,k}); subscribes ``ready`` and, in lockstep, s<i>/estimate of every sensor.
 """
 
 from dataclasses import dataclass
+import os
 import time
 
 import numpy as np
@@ -51,6 +52,26 @@ class PlantParams:
               '(exit status 1); 0 = wait forever.', common.at_least(0.0))
     ready_timeout: float = param(60.0, 'Seconds to wait for the start barrier; 0 = forever.',
                                  common.at_least(0.0))
+    estimate_deadline: float = param(
+        10.0, 'Lockstep: seconds after publishing a step before the sensors that have not '
+              'reported it are marked absent (not waited for until they publish again); '
+              '0 = never.', common.at_least(0.0))
+    hold_steps: str = param(
+        '', "Fault injection: comma-separated steps k before which the plant pauses until "
+            "the file <hold_dir>/resume_<k> exists (at most 30 s), e.g. '10,20'.")
+    hold_dir: str = param('', 'Directory of the resume_<k> files of hold_steps.')
+
+
+HOLD_TIMEOUT = 30.0
+"""Seconds a hold waits for its resume file before the plant goes on anyway."""
+
+
+def _steps_list(text):
+    try:
+        return frozenset(int(v) for v in text.replace(' ', '').split(',') if v)
+    except ValueError:
+        raise common.ParamError('hold_steps', f'expected steps such as 10,20, got {text!r}') \
+            from None
 
 
 class PlantNode(Node):
@@ -70,6 +91,8 @@ class PlantNode(Node):
             raise common.ParamError('rate', '0 (all steps at once) needs a finite steps')
         self.seed = scenario.seed if cfg.seed < 0 else cfg.seed
         self.lockstep = cfg.mode == 'lockstep'
+        self.hold_steps = set(_steps_list(cfg.hold_steps))
+        self._held = None
         self.plant = Plant(scenario, np.random.default_rng(self.seed))
         self.k = 0
         qos = common.RELIABLE_ALL
@@ -125,14 +148,16 @@ class PlantNode(Node):
             self.get_logger().info(f'network ready after {now - self._wait.began:.2f} s')
             self.started = now
             if self.lockstep:
-                if self.cfg.step_timeout > 0:
-                    self._step_timer = self.create_timer(
-                        min(1.0, self.cfg.step_timeout / 4), self._check_stall)
+                if self.cfg.step_timeout > 0 or self.cfg.estimate_deadline > 0:
+                    periods = [t / 4 for t in (self.cfg.step_timeout,
+                                               self.cfg.estimate_deadline) if t > 0]
+                    self._step_timer = self.create_timer(min([1.0] + periods),
+                                                         self._check_stall)
                 self._publish_next()
             elif self.cfg.rate > 0:
                 self._step_timer = self.create_timer(1.0 / self.cfg.rate, self._publish_next)
             else:
-                while not self.done.done():
+                while not self.done.done() and self._held is None:
                     self._publish_next()
             return
         if self._wait.overdue(now):
@@ -161,6 +186,12 @@ class PlantNode(Node):
             if not self.lockstep:
                 self._stop(0)
             return
+        if self._held is None and self.k + 1 in self.hold_steps:
+            self._held = (self.k + 1, time.monotonic(), self.create_timer(0.02, self._check_hold))
+            self.get_logger().info(f'holding before step {self.k + 1}')
+            return
+        if self._held is not None:
+            return
         k, raws = self._next if self._next is not None else self._prepare()
         self._next = None
         self.k = k
@@ -176,6 +207,23 @@ class PlantNode(Node):
         if self.lockstep and not (self.steps and k >= self.steps):
             self._next = self._prepare()
 
+    def _check_hold(self):
+        k, since, timer = self._held
+        path = os.path.join(self.cfg.hold_dir, f'resume_{k}')
+        waited = time.monotonic() - since
+        if not (os.path.exists(path) or waited > HOLD_TIMEOUT):
+            return
+        if waited > HOLD_TIMEOUT:
+            self.get_logger().warning(f'hold before step {k}: no {path} after {waited:.0f} s')
+        self.destroy_timer(timer)
+        self._held = None
+        self.hold_steps.discard(k)
+        self.get_logger().info(f'resuming at step {k}')
+        self._publish_next()
+        if self._step_timer is None and not self.lockstep and self.cfg.rate == 0:
+            while not self.done.done() and self._held is None:
+                self._publish_next()
+
     def _estimate_callback(self, i):
         def callback(msg):
             try:
@@ -183,19 +231,37 @@ class PlantNode(Node):
             except codec.CodecError as err:
                 self.get_logger().warning(str(err), throttle_duration_sec=5.0)
                 return
+            was_absent = i in self.collector.absent
+            if was_absent:
+                self.get_logger().info(f'sensor {i} reports again (step {step})')
             if self.collector.add(step, i) and step == self.k:
-                self.collector.forget_through(step)
-                if self.steps and self.k >= self.steps:
-                    self.get_logger().info(f'done: {self.k} steps')
-                    self._stop(0)
-                else:
-                    self._publish_next()
+                self._step_complete()
         return callback
 
+    def _step_complete(self):
+        self.collector.forget_through(self.k)
+        if self.steps and self.k >= self.steps:
+            self.get_logger().info(f'done: {self.k} steps')
+            self._stop(0)
+        else:
+            self._publish_next()
+
     def _check_stall(self):
-        if self._last_publish is None or self.done.done():
+        if self._last_publish is None or self.done.done() or self._held is not None:
             return
-        if time.monotonic() - self._last_publish > self.cfg.step_timeout:
+        waited = time.monotonic() - self._last_publish
+        deadline = self.cfg.estimate_deadline
+        if deadline > 0 and waited > deadline and not self.collector.complete(self.k):
+            missing = [i for i in self.collector.missing(self.k)
+                       if i not in self.collector.absent]
+            if self.collector.mark_absent(missing):
+                self.get_logger().warning(
+                    f'step {self.k}: no estimate from sensor(s) {missing} within '
+                    f'{deadline:g} s; not waiting for them until they publish again')
+            if self.collector.complete(self.k):
+                self._step_complete()
+                return
+        if self.cfg.step_timeout > 0 and waited > self.cfg.step_timeout:
             missing = self.collector.missing(self.k)
             self.get_logger().error(
                 f'step {self.k}: no estimate from sensor(s) {missing} within '

@@ -15,6 +15,7 @@ latched ready flag on ``ready`` once every expected endpoint is matched.
 from dataclasses import dataclass
 import time
 
+import numpy as np
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray
@@ -23,9 +24,14 @@ from . import common
 from .common import param
 from .. import codec
 from ..bookkeeping import ConsensusDriver
+from ..bookkeeping import CovarianceWatch
 from ..bookkeeping import EndpointBarrier
+from ..bookkeeping import health_text
 from ..core.cmdf import SensorFilter
 from ..core.scenario import load_scenario
+
+MEASUREMENT_WINDOW = 10000
+"""A measurement more steps than this ahead of the step running is dropped as foreign."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +54,9 @@ class SensorParams:
            '(2 = plant in lockstep and monitor).', common.at_least(0))
     ready_timeout: float = param(60.0, 'Seconds to wait for the start barrier; 0 = forever.',
                                  common.at_least(0.0))
+    rejoin_timeout: float = param(
+        3.0, 'Rejoin (first measurement of a step > 1): seconds to wait for an in-neighbour '
+             'estimate to start from before starting from x0, P0.', common.at_least(0.0))
 
 
 class SensorNode(Node):
@@ -72,8 +81,14 @@ class SensorNode(Node):
         self._consensus = codec.ConsensusCodec(scenario.n, scenario.N)
         self._measurement = codec.MeasurementCodec(scenario.sensors[i - 1].m, i)
         self._estimate = codec.EstimateCodec(scenario.n, scenario.N)
+        # hold: no step starts before the start barrier (a restarted sensor gets measurements
+        # at once, but its estimates must reach plant and monitor); rejoin: see the driver.
         self.driver = ConsensusDriver(self.filter, self.L, self._send_round,
-                                      self._send_estimate, deadline=cfg.round_deadline)
+                                      self._send_estimate, deadline=cfg.round_deadline,
+                                      rejoin=True, hold=True)
+        self._scenario = scenario
+        self._watch = self._covariance_watch(scenario.with_L(self.L), i)
+        self._last_good = (self.filter.x.copy(), self.filter.P.copy())
         qos = common.RELIABLE_ALL
         self.pub_round = self.create_publisher(
             Float64MultiArray, common.sensor_topic(i, 'consensus'), qos)
@@ -102,9 +117,17 @@ class SensorNode(Node):
         for j, sub in zip(links, self.subs_round):
             barrier.expect(common.sensor_topic(j, 'consensus'), sub.get_publisher_count, 1)
         self._barrier = barrier
+        # A restarted sensor starts from an in-neighbour's posterior (docs/NETWORK.md, Rejoin):
+        # listen to their estimates until it is known whether this is a fresh start.
+        self.subs_neighbour_estimate = [
+            self.create_subscription(Float64MultiArray, common.sensor_topic(j, 'estimate'),
+                                     self._neighbour_estimate_callback(j), qos, raw=True)
+            for j in self.neighbours]
+        self._rejoin_timer = None
         self._wait = common.start_wait(cfg.ready_timeout)
         self._barrier_timer = self.create_timer(common.BARRIER_PERIOD, self._check_barrier)
         self._deadline_timer = None
+        self._faults_logged = {}
         self.get_logger().info(
             f'sensor {i} of {scenario.name}: N={scenario.N}, n={scenario.n}, L={self.L}, '
             f'in-neighbours {list(self.neighbours)}, steps={self.steps or "unbounded"}')
@@ -118,6 +141,8 @@ class SensorNode(Node):
             self._barrier_timer = None
             self.pub_ready.publish(codec.encode_ready(codec.ROLE_SENSOR, self.sensor_id))
             self.get_logger().info(f'ready after {now - self._wait.began:.2f} s')
+            self.driver.release()
+            self._after_measurement()
             if self.cfg.round_deadline > 0:
                 # Low rate: it only notices rounds that are overdue by a large margin.
                 period = max(0.05, self.cfg.round_deadline / 4)
@@ -138,7 +163,77 @@ class SensorNode(Node):
         except codec.CodecError as err:
             self._malformed(err)
             return
-        self.driver.on_measurement(meas.step, meas.y)
+        driver = self.driver
+        # Implausible steps (beyond the last one, or far beyond the step running) would make
+        # every real measurement after them stale: drop them (bad input, not a lost step).
+        if (self.steps and meas.step > self.steps) or (
+                (driver.busy or driver.finished)
+                and meas.step > driver.collecting[0] + MEASUREMENT_WINDOW):
+            driver.counters.inc('foreign')
+            self.get_logger().warning(f'measurement of step {meas.step} dropped: implausible '
+                                      f'(running step {driver.collecting[0]})',
+                                      throttle_duration_sec=5.0)
+            return
+        driver.on_measurement(meas.step, meas.y)
+        self._after_measurement()
+
+    # Rejoin ---------------------------------------------------------------------------------
+
+    @staticmethod
+    def _covariance_watch(scenario, i):
+        from ..core.indices import phi_terms
+        from ..core.steady import unobservable_modes
+        L = scenario.L
+        try:
+            unseen = unobservable_modes(scenario.F, phi_terms(scenario, L).phi_f[i - 1])
+        except (ValueError, np.linalg.LinAlgError):
+            unseen = ()
+        return CovarianceWatch(float(np.trace(scenario.P0)), unseen, name='P')
+
+    def _after_measurement(self):
+        """Once the first measurement tells a fresh start from a rejoin, act on it."""
+        driver = self.driver
+        if not self.subs_neighbour_estimate or driver.hold:
+            return
+        if driver.joining is not None:
+            if self._rejoin_timer is None:
+                self.get_logger().info(
+                    f'rejoining at step {driver.joining}: waiting for an estimate of '
+                    f'in-neighbours {list(self.neighbours)}')
+                self._rejoin_timer = self.create_timer(max(self.cfg.rejoin_timeout, 0.01),
+                                                       self._rejoin_fallback)
+        elif driver.finished or driver.busy:
+            self._drop_neighbour_estimates()
+
+    def _neighbour_estimate_callback(self, j):
+        def callback(msg):
+            if self.driver.joining is None:
+                return
+            try:
+                est = self._estimate.decode(msg, j)
+            except codec.CodecError as err:
+                self._malformed(err)
+                return
+            if self.driver.on_neighbour_estimate(est.step, j, est.x, est.sigma_f):
+                self.get_logger().info(f'rejoined: started from sensor {j}\'s estimate of '
+                                       f'step {est.step}')
+                self._drop_neighbour_estimates()
+        return callback
+
+    def _rejoin_fallback(self):
+        if self.driver.rejoin_fallback():
+            self.get_logger().warning(
+                f'rejoin: no in-neighbour estimate within {self.cfg.rejoin_timeout:g} s; '
+                f'started from x0, P0 at step {self.driver.rejoined[1]}')
+        self._drop_neighbour_estimates()
+
+    def _drop_neighbour_estimates(self):
+        for sub in self.subs_neighbour_estimate:
+            self.destroy_subscription(sub)
+        self.subs_neighbour_estimate = []
+        if self._rejoin_timer is not None:
+            self.destroy_timer(self._rejoin_timer)
+            self._rejoin_timer = None
 
     def _round_callback(self, j):
         decode = self._consensus.decode
@@ -150,15 +245,39 @@ class SensorNode(Node):
             except codec.CodecError as err:
                 self._malformed(err)
                 return
-            on_round(m.step, m.rnd, m.sender, (m.U, m.V))
+            on_round(m.step, m.rnd, m.sender, (m.U, m.V, m.c))
         return callback
 
     def _send_round(self, step, rnd, pair):
+        # pair is (U, V, c): the fusion coefficients travel with the information pair.
         self.pub_round.publish(self._consensus.encode_raw(step, rnd, self.sensor_id, *pair))
 
     def _send_estimate(self, step, x, P, counters):
+        driver = self.driver
+        health, problems = self._watch.check(P)
+        if not np.all(np.isfinite(x)):
+            health |= 1
+            problems = problems or 'x: contains NaN or Inf'
+        if health & 1:
+            # Never publish NaN: report the last finite posterior, flagged, and go on from it.
+            x, P = self._last_good
+            self.filter.reset(x, P, step)
+        else:
+            self._last_good = (np.array(x), np.array(P))
+        if health:
+            self.get_logger().error(f'step {step}: {problems or health_text(health)}',
+                                    throttle_duration_sec=5.0)
+        rejoin = driver.rejoined if (driver.rejoined is not None
+                                     and step == driver.rejoined[1] + 1) else (0, 0)
         self.pub_estimate.publish(
-            self._estimate.encode_raw(step, self.sensor_id, time.time(), x, P, counters))
+            self._estimate.encode_raw(step, self.sensor_id, time.time(), x, P, counters,
+                                      driver.coefficients, rejoin, health))
+        faults = self.driver.counters.faults()
+        if faults != self._faults_logged:
+            # Dropped input (stale, duplicate, foreign, malformed ...): logged, throttled.
+            self._faults_logged = faults
+            self.get_logger().warning(f'step {step}: dropped input so far {faults}',
+                                      throttle_duration_sec=5.0)
         if self.steps and step >= self.steps:
             faults = self.driver.counters.faults()
             self.get_logger().info(f'done after step {step}'

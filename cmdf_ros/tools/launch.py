@@ -101,6 +101,18 @@ def _float_at_least(minimum):
     return parse
 
 
+def _kill_spec(text):
+    """Parse I@K (sensor id, step) of --kill."""
+    sensor, sep, step = text.partition('@')
+    try:
+        out = (int(sensor), int(step))
+    except ValueError:
+        out = None
+    if not sep or out is None or out[0] < 1 or out[1] < 1:
+        raise argparse.ArgumentTypeError(f'expected SENSOR@STEP such as 3@10, got {text!r}')
+    return out
+
+
 def build_parser():
     """Return the argument parser of cmdf-launch."""
     p = _Parser(prog=PROG, description='Run a CMDF sensor network (plant, sensors, monitor) '
@@ -133,6 +145,15 @@ def build_parser():
                    help='ROS parameters YAML passed to every node (e.g. config/params/)')
     p.add_argument('--indices-subscribers', type=_int_at_least(0), default=0,
                    help=argparse.SUPPRESS)
+    p.add_argument('--kill', type=_kill_spec, action='append', default=[], metavar='I@K',
+                   help='fault injection: SIGKILL sensor I when step K starts (the plant holds '
+                        'step K until the process is dead); repeatable')
+    p.add_argument('--restart-after', type=_float_at_least(0.0), default=None, metavar='T',
+                   help='start every killed sensor again, with the same command line, T s '
+                        'after its kill')
+    p.add_argument('--sensors-per-process', type=_int_at_least(1), default=1, metavar='K',
+                   help='run K sensor nodes in each sensor process (the sensor_group '
+                        'executable; default 1: one process per sensor)')
     return p
 
 
@@ -227,7 +248,15 @@ def node_commands(args, scenario, record_path):
     if args.seed is not None:
         plant += ['-p', f'seed:={args.seed}']
     out = [('plant', py + ['cmdf_ros.nodes.plant'] + ros_args('plant', *plant))]
-    for i in range(1, scenario.N + 1):
+    per_process = getattr(args, 'sensors_per_process', 1) or 1
+    for first in range(1, scenario.N + 1, per_process) if per_process > 1 else ():
+        # sensor_group names each node sensor_<i> and sets its sensor_id itself.
+        last = min(first + per_process - 1, scenario.N)
+        extra = rounds + ['-p', f'estimate_subscribers:={2 if lockstep else 1}']
+        out.append((f'sensors_{first}-{last}',
+                    py + ['cmdf_ros.nodes.sensor_group', '--ids', f'{first}-{last}',
+                          '--ros-args'] + namespace + params + common + extra))
+    for i in range(1, scenario.N + 1) if per_process == 1 else ():
         extra = rounds + ['-p', f'sensor_id:={i}',
                           '-p', f'estimate_subscribers:={2 if lockstep else 1}']
         out.append((f'sensor_{i}', py + ['cmdf_ros.nodes.sensor']
@@ -315,6 +344,103 @@ def stop_all(children, grace_int=GRACE_INT, grace_term=GRACE_TERM):
         end = time.monotonic() + grace
         while time.monotonic() < end and any(c.poll() is None for c in running):
             time.sleep(0.05)
+
+
+# Faults ---------------------------------------------------------------------------------------
+
+class Faults:
+    """
+    --kill I@K and --restart-after T.
+
+    The plant gets ``hold_steps`` K and pauses before publishing step K; the launcher sees
+    'holding before step K' in the plant's stderr, SIGKILLs sensor I, waits for it to be
+    reaped and creates <run dir>/resume_K: the sensor dies before step K's measurement exists.
+    A killed sensor is started again T s later (a new process, same argv).
+    """
+
+    _HOLD = re.compile(rb'holding before step (\d+)')
+
+    def __init__(self, args, run_dir, stream):
+        """Plan the kills of `args`; fault events go to `stream`."""
+        self.kills = {}
+        for sensor, step in getattr(args, 'kill', ()):
+            self.kills.setdefault(step, []).append(sensor)
+        self.restart_after = getattr(args, 'restart_after', None)
+        self.run_dir = run_dir
+        self.stream = stream
+        self.events = {}             # sensor id -> ['killed@K', 'restarted', ...]
+        self._restarts = []          # (due time, sensor id, argv)
+        self._plant = None
+        self._pos = 0
+        self._started = time.monotonic()
+
+    def argv(self, name, argv):
+        """Return the argv of child `name` (the plant gets the hold steps)."""
+        if name != 'plant' or not self.kills:
+            return argv
+        # Quoted: a bare 10 would be a YAML integer, and the parameter is a string.
+        steps = ','.join(str(k) for k in sorted(self.kills))
+        return argv + ['-p', f"hold_steps:='{steps}'",
+                       '-p', f'hold_dir:={self.run_dir}']
+
+    def attach(self, children):
+        """Find the plant among the children."""
+        self._plant = next((c for c in children if c.name == 'plant'), None)
+
+    def _say(self, text):
+        self.stream.write(f'\n{PROG}: fault: {text} '
+                          f'(+{time.monotonic() - self._started:.2f} s)\n')
+        self.stream.flush()
+
+    def poll(self, children, env, run_dir):
+        """Carry out the kills the plant waits for and the restarts that are due."""
+        if self._plant is not None and self.kills:
+            try:
+                with open(self._plant.err_path, 'rb') as f:
+                    f.seek(self._pos)
+                    chunk = f.read()
+            except OSError:
+                chunk = b''
+            cut = chunk.rfind(b'\n') + 1
+            self._pos += cut
+            for match in self._HOLD.finditer(chunk[:cut]):
+                self._kill(int(match.group(1)), children)
+        now = time.monotonic()
+        for item in [r for r in self._restarts if r[0] <= now]:
+            self._restarts.remove(item)
+            _, sensor, argv = item
+            runs = sum(1 for e in self.events[sensor] if e == 'restarted') + 1
+            child = Child(f'sensor_{sensor}.restart{runs}', argv, env, run_dir)
+            child.restarted = True
+            children.append(child)
+            self.events[sensor].append('restarted')
+            self._say(f'restarted sensor {sensor} (pid {child.proc.pid})')
+
+    def _kill(self, step, children):
+        for sensor in self.kills.pop(step, ()):
+            name = f'sensor_{sensor}'
+            live = [c for c in children if (c.name == name or c.name.startswith(name + '.'))
+                    and c.poll() is None and not getattr(c, 'killed', False)]
+            for c in live:
+                c.killed = True
+                c.signal(signal.SIGKILL)
+                c.proc.wait()
+                self._say(f'killed sensor {sensor} (SIGKILL, pid {c.proc.pid}) before step '
+                          f'{step}')
+                if self.restart_after is not None:
+                    self._restarts.append((time.monotonic() + self.restart_after, sensor,
+                                           c.argv))
+            self.events.setdefault(sensor, []).append(f'killed@{step}')
+        open(os.path.join(self.run_dir, f'resume_{step}'), 'w').close()
+
+    def finished(self, children):
+        """Tell whether the run is complete: plant, monitor and every unkilled sensor done."""
+        required = [c for c in children
+                    if not getattr(c, 'killed', False) and not getattr(c, 'restarted', False)]
+        if not all(c.poll() == 0 for c in required):
+            return False
+        # A restarted sensor that has not caught up by now is stopped with the others.
+        return True
 
 
 # Progress -------------------------------------------------------------------------------------
@@ -516,6 +642,15 @@ def _validate(args):
             if not os.path.isdir(folder):
                 raise CliError(f'{option}: no such directory: {folder}')
     steps = scenario.steps if args.steps is None else args.steps
+    for sensor, step in getattr(args, 'kill', ()):
+        if sensor > scenario.N:
+            raise CliError(f'--kill: sensor {sensor} is not in 1..{scenario.N}')
+        if steps and step > steps:
+            raise CliError(f'--kill: step {step} is after the last step {steps}')
+    if getattr(args, 'kill', ()) and getattr(args, 'sensors_per_process', 1) > 1:
+        raise CliError('--kill: needs one process per sensor (--sensors-per-process 1)')
+    if getattr(args, 'restart_after', None) is not None and not getattr(args, 'kill', ()):
+        raise CliError('--restart-after: needs --kill')
     if args.timeout is None:
         args.timeout = 300.0 if steps else 0.0
     if args.mode == 'rate' and args.rate == 0 and steps == 0:
@@ -548,14 +683,19 @@ def run(args, scenario, steps, stream=None):
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     status = EXIT_OK
     started = time.monotonic()
+    faults = Faults(args, run_dir, err)
+    args.fault_events = faults.events
     try:
         for name, argv in node_commands(args, scenario, record_path):
             nice = MONITOR_NICE if name == 'monitor' else 0
-            children.append(Child(name, argv, env, run_dir, nice))
+            children.append(Child(name, faults.argv(name, argv), env, run_dir, nice))
+        faults.attach(children)
         while True:
             time.sleep(0.1)
             done = tail.poll()
-            failed = [c for c in children if c.poll() not in (None, 0)]
+            faults.poll(children, env, run_dir)
+            failed = [c for c in children
+                      if c.poll() not in (None, 0) and not getattr(c, 'killed', False)]
             if failed:
                 progress.close()
                 for c in failed:
@@ -564,7 +704,7 @@ def run(args, scenario, steps, stream=None):
                     err.writelines(f'    {line}\n' for line in c.tail())
                 status = EXIT_FAILED
                 break
-            if all(c.poll() == 0 for c in children):
+            if faults.finished(children):
                 tail.poll()
                 break
             note = '' if done else 'waiting for discovery'
@@ -611,6 +751,11 @@ def main(argv=None):
                 raise CliError('the monitor wrote no step', EXIT_FAILED)
             return status
         rows = summary_rows(records[-1])
+        events = getattr(args, 'fault_events', {})
+        for row in rows:
+            row['faults'] = ', '.join(events.get(row['id'], ()))
+            if row['faults']:
+                row['status'] += f" ({row['faults']})"
         k = records[-1]['k']
         rate = steps_per_s(records)
         if args.plot:
@@ -626,6 +771,9 @@ def main(argv=None):
                               'plot': args.plot, 'sensors': rows}))
         else:
             print(render(rows, k))
+            for key, text in sorted(records[-1].get('health', {}).items(), key=lambda kv:
+                                    int(kv[0])):
+                print(f'sensor {key}: {text}')
             if rate:
                 print(f'{len(records)} steps, {rate:.1f} steps/s')
         sys.stdout.flush()

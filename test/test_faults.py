@@ -1,0 +1,237 @@
+"""
+Faults over real DDS: a sensor killed and restarted by cmdf-launch, and numerical health.
+
+The faults are injected with cmdf-launch's own --kill I@K and --restart-after T, as a user
+would. Every check of the estimates and indices is offline, from the record: the reported
+fusion coefficient rows C (one per sensor and step) must explain both the estimates (a CMDF
+step with U^(L) = sum_j c_j U^(0)_j) and the monitor's indices (index_step with
+phi_terms_from_coefficients), so a fault changes the weights but never the bookkeeping.
+"""
+
+import json
+import sys
+
+from cmdf_ros.core.cmdf import correct
+from cmdf_ros.core.cmdf import local_information
+from cmdf_ros.core.cmdf import predict
+from cmdf_ros.core.indices import index_step
+from cmdf_ros.core.indices import phi_terms_from_coefficients
+from cmdf_ros.core.scenario import load_scenario
+import netutil
+from netutil import assert_close
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.network
+
+TIMEOUT = 120.0
+DEADLINE = 0.3
+SILENCE = 1.5
+PARAMS = ('/**:\n  ros__parameters:\n'
+          f'    round_deadline: {DEADLINE}\n    silence_timeout: {SILENCE}\n'
+          '    estimate_deadline: 1.0\n    diagnostics_period: 0.5\n    rejoin_timeout: 3.0\n')
+
+
+def _launch(tmp_path, name, steps, extra, echo_diagnostics=False):
+    """Run cmdf-launch with the fault parameters; return (rc, out, err, records, diags)."""
+    params = tmp_path / 'faults.yaml'
+    params.write_text(PARAMS)
+    record = tmp_path / 'rec.jsonl'
+    echo = None
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        try:
+            if echo_diagnostics:
+                echo = netutil.start([sys.executable, '-m', 'cmdf_ros.tools.echo',
+                                      '/diagnostics', '--domain-id', str(dom), '--timeout',
+                                      str(TIMEOUT)], env)
+            argv = netutil.launch_argv(name, steps, record, dom, timeout=TIMEOUT,
+                                       extra=['--params-file', str(params)] + list(extra))
+            rc, out, err = netutil.finish(netutil.start(argv, env), TIMEOUT + 30)
+        finally:
+            if echo is not None:
+                netutil.stop(echo)
+        diags = netutil.yaml_docs(netutil.finish(echo, 10)[1]) if echo is not None else []
+    assert rc == 0, f'cmdf-launch failed ({rc}):\n{out}\n{err}'
+    return rc, out, err, netutil.read_record(record), diags
+
+
+def _offline(scenario, records):
+    """
+    Replay the run from the record: every estimate and every index, from the reported C.
+
+    Checks each reported estimate against one CMDF step from the previous posterior (its own,
+    or on rejoin the source's, or x0, P0) with U^(L), V^(L) from the reported coefficients and
+    the recorded measurements; returns the offline indices {(k, i): (sigma, sigma_f, sigma_t)}.
+    """
+    N, n = scenario.N, scenario.n
+    WL = np.linalg.matrix_power(scenario.W, scenario.L)
+    state = {key: np.broadcast_to(scenario.P0, (N, n, n)).copy()
+             for key in ('sigma', 'sigma_f', 'sigma_t')}
+    out = {}
+    prev = {}
+    for r in records:
+        k = r['k']
+        ests = {int(key): e for key, e in r['estimates'].items()}
+        ys = [np.array(r['measurements'][str(j)]) for j in range(1, N + 1)]
+        pairs = [local_information(s.H, s.R_nominal, ys[j], N)
+                 for j, s in enumerate(scenario.sensors)]
+        C = WL.copy()
+        for i, e in ests.items():
+            c = np.array(e['coefficients'])
+            assert np.all(np.isfinite(c)) and abs(c.sum() - 1.0) < 1e-9, (k, i, c)
+            C[i - 1] = c
+            source, since = e['rejoin']
+            if since:
+                assert since == k - 1, (k, i, e['rejoin'])
+                for key in state:
+                    state[key][i - 1] = (state[key][source - 1] if source else scenario.P0)
+                prev[i] = (prev[source] if source else (scenario.x0, scenario.P0))
+            x_prev, P_prev = prev.get(i, (scenario.x0, scenario.P0))
+            U = sum(c[j] * pairs[j][0] for j in range(N))
+            V = sum(c[j] * pairs[j][1] for j in range(N))
+            x, P = correct(*predict(scenario.F, scenario.Q_nominal, x_prev, P_prev), U, V)
+            assert_close(e['x'], x, f'x_hat k={k} sensor {i}', rtol=1e-8)
+            assert_close(e['sigma_f'], P, f'Sigma^f k={k} sensor {i}', rtol=1e-8)
+        for i, e in ests.items():
+            prev[i] = (np.array(e['x']), np.array(e['sigma_f']))
+        res = index_step(scenario, phi_terms_from_coefficients(scenario, C), state['sigma'],
+                         state['sigma_f'], state['sigma_t'])
+        for key in state:
+            for i in ests:
+                state[key][i - 1] = res[key][i - 1]
+        for i in ests:
+            out[(k, i)] = tuple(state[key][i - 1].copy() for key in state)
+    return out
+
+
+def _merge_late(records):
+    """
+    Return the records with each late estimate put back at its own step.
+
+    (A rejoined sensor's first estimates may reach the monitor after it handed those steps out;
+    it carries the indices over them and writes them under ``late_estimates``.)
+    """
+    merged = [dict(r, estimates=dict(r['estimates'])) for r in records]
+    for r in records:
+        for key, late in r.get('late_estimates', {}).items():
+            for e in late:
+                merged[e['k'] - 1]['estimates'][key] = e
+    return merged
+
+
+def _check_indices(records, offline):
+    for r in records:
+        for key in r['estimates']:
+            got = r['indices'][key]
+            for name, want in zip(('sigma', 'sigma_f', 'sigma_t'), offline[(r['k'], int(key))]):
+                assert_close(got[name], want, f'{name} k={r["k"]} sensor {key}')
+
+
+def _stamp(d):
+    st = d['header']['stamp']
+    return st['sec'] + 1e-9 * st['nanosec']
+
+
+def test_killed_sensor_survivors_go_on_and_the_monitor_follows_the_weights(tmp_path):
+    """
+    cv2d (ring of 6), --kill 3@10 in lockstep: the run finishes, sensor 3 ERROR, 2 and 4 WARN.
+
+    The survivors' estimates are finite at every step and equal a CMDF replay with the
+    coefficients they report (none of which uses sensor 3 after its death); the monitor's
+    indices equal index_step on those coefficients.
+    """
+    name, steps = 'cv2d', 30
+    scenario = load_scenario(netutil.scenario_path(name))
+    _, out, err, records, diags = _launch(tmp_path, name, steps, ['--kill', '3@10'],
+                                          echo_diagnostics=True)
+    assert 'killed sensor 3' in err
+    assert [r['k'] for r in records] == list(range(1, steps + 1))
+    for r in records:
+        present = sorted(int(key) for key in r['estimates'])
+        expect = [1, 2, 3, 4, 5, 6] if r['k'] < 10 else [1, 2, 4, 5, 6]
+        assert present == expect, (r['k'], present)
+        for e in r['estimates'].values():
+            assert np.all(np.isfinite(e['x'])) and np.all(np.isfinite(e['sigma_f']))
+            if r['k'] >= 10:
+                assert e['coefficients'][2] == 0.0      # nobody mixes the dead sensor's data
+    _check_indices(records, _offline(scenario, records))
+    last = records[-1]['estimates']
+    assert last['2']['counters']['degraded'] > 0 and last['4']['counters']['degraded'] > 0
+    # The dead sensor is waited for once (one deadline), not in every round after that.
+    assert last['4']['counters']['dropped'] <= 2, last['4']['counters']
+    table = json.loads(out)
+    status = {row['id']: row['status'] for row in table['sensors']}
+    assert status[3].startswith('ERROR') and 'killed@10' in status[3]
+    # ERROR (silent) within two silence timeouts of the kill (step 9 recorded just before).
+    killed_at = records[8]['stamp']
+    error_at = min(_stamp(d) for d in diags for s in d['status']
+                   if s['hardware_id'] == 'sensor_3' and s['level'] == 'ERROR')
+    assert 'silent' in [s for d in diags for s in d['status']
+                        if s['hardware_id'] == 'sensor_3'][-1]['message']
+    assert error_at - killed_at < 2 * SILENCE, error_at - killed_at
+    final = {s['hardware_id']: s for s in diags[-1]['status']}
+    for key in ('sensor_2', 'sensor_4'):
+        assert final[key]['level'] == 'WARN' and 'degraded' in final[key]['message'], final[key]
+    for key in ('sensor_1', 'sensor_5', 'sensor_6'):
+        assert final[key]['level'] in ('OK', 'WARN'), final[key]
+    print(f'time to ERROR after the kill: {error_at - killed_at:.2f} s')
+
+
+def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path):
+    """
+    cv2d, --kill 2@8 --restart-after 1.0 (rate mode, 10 steps/s): sensor 2 rejoins.
+
+    Its first estimate names the neighbour it started from; within 3 steps of it every
+    sensor reports C = W^L again and no degraded counter moves any more; estimates and
+    indices equal the offline replay throughout, the restarted sensor's included.
+    """
+    name, steps = 'cv2d', 70
+    scenario = load_scenario(netutil.scenario_path(name))
+    WL = np.linalg.matrix_power(scenario.W, scenario.L)
+    _, out, err, records, _ = _launch(tmp_path, name, steps,
+                                      ['--kill', '2@8', '--restart-after', '1.0',
+                                       '--mode', 'rate', '--rate', '10'])
+    assert 'restarted sensor 2' in err
+    assert [r['k'] for r in records] == list(range(1, steps + 1))
+    merged = _merge_late(records)
+    has2 = [r['k'] for r in merged if '2' in r['estimates']]
+    back = [k for k in has2 if k > 8]
+    assert back, f'sensor 2 never rejoined:\n{err}'
+    first = back[0]
+    assert back == list(range(first, steps + 1))
+    assert [k for k in has2 if k < first] == list(range(1, 8))
+    rejoin = merged[first - 1]['estimates']['2']['rejoin']
+    assert rejoin[0] in (1, 3) and rejoin[1] == first - 1, rejoin
+    for r in records:
+        for key, e in r['estimates'].items():
+            assert np.all(np.isfinite(e['x'])) and np.all(np.isfinite(e['sigma_f']))
+            if key != '2' or r['k'] != 8:
+                assert set(r['estimates']) >= {'1', '3', '4', '5', '6'}
+    _check_indices(records, _offline(scenario, merged))
+    bound = first + 3
+    for r in records[bound - 1:]:
+        for key, e in r['estimates'].items():
+            assert np.abs(np.array(e['coefficients']) - WL[int(key) - 1]).max() < 1e-12, (
+                r['k'], key, e['coefficients'])
+    at_bound = records[bound - 1]['estimates']
+    final = records[-1]['estimates']
+    for key in final:
+        assert final[key]['counters']['degraded'] == at_bound[key]['counters']['degraded']
+    print(f'sensor 2 back at step {first}, from {rejoin}; full consensus by step {bound}')
+
+
+def test_undetectable_model_is_reported_not_nan(tmp_path):
+    """cv2d at L = 0: no sensor sees both axes; the growth is in diagnostics and table, no NaN."""
+    _, out, err, records, _ = _launch(tmp_path, 'cv2d', 40, ['--L', '0'])
+    assert len(records) == 40
+    for r in records:
+        for e in r['estimates'].values():
+            assert np.all(np.isfinite(e['x'])) and np.all(np.isfinite(e['sigma_f']))
+    health = records[-1].get('health', {})
+    assert sorted(health, key=int) == [str(i) for i in range(1, 7)], health
+    for text in health.values():
+        assert 'growing without bound' in text and 'Assumption 4' in text, text
+    assert all(e['health'] & 8 for e in records[-1]['estimates'].values())
+    table = json.loads(out)
+    assert all(row['status'].startswith('ERROR') for row in table['sensors']), table
