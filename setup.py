@@ -13,6 +13,7 @@ package_name = 'cmdf_ros'
 EXECUTABLES = {
     'plant': 'cmdf_ros.nodes.plant',
     'sensor': 'cmdf_ros.nodes.sensor',
+    'sensor_group': 'cmdf_ros.nodes.sensor_group',
     'monitor': 'cmdf_ros.nodes.monitor',
     'cmdf-analyze': 'cmdf_ros.tools.analyze',
     'cmdf-launch': 'cmdf_ros.tools.launch',

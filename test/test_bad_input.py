@@ -1,0 +1,190 @@
+"""
+Bad input: malformed traffic into a running network, broken scenarios and parameters.
+
+- A hostile participant (test/injector.py) publishes thousands of bad consensus and
+  measurement messages into a running cv2d network: the estimates stay identical to an
+  undisturbed run with the same seed, the drop counters move and every node exits 0.
+- Every file of test/scenarios_broken, given to the plant, a sensor, the monitor and
+  cmdf-launch, gives a non-zero status and exactly one line on stderr naming the field
+  (the mapping of test_scenario.py), with no traceback; so do broken parameters.
+"""
+
+from concurrent.futures import ThreadPoolExecutor
+import json
+import os
+import subprocess
+import sys
+import time
+
+from cmdf_ros.core.scenario import load_scenario
+import netutil
+import pytest
+from test_scenario import BROKEN
+from test_scenario import BROKEN_EXPECTED
+
+pytestmark = pytest.mark.network
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+INJECTOR = os.path.join(HERE, 'injector.py')
+RUN_TIMEOUT = 150.0
+
+MODULES = {
+    'plant': ['cmdf_ros.nodes.plant'],
+    'sensor': ['cmdf_ros.nodes.sensor'],
+    'monitor': ['cmdf_ros.nodes.monitor'],
+    'sensor_group': ['cmdf_ros.nodes.sensor_group', '--ids', '1-2'],
+}
+
+
+# Injected traffic -----------------------------------------------------------------------------
+
+def _launch(tmp_path, tag, dom, steps, seed, injector_count=0):
+    """Run cv2d under cmdf-launch (with the injector beside it); return (records, report)."""
+    record = tmp_path / f'{tag}.jsonl'
+    env = netutil.ros_env(dom, tmp_path / f'log_{tag}')
+    argv = netutil.launch_argv('cv2d', steps, record, dom, seed=seed, timeout=RUN_TIMEOUT)
+    procs = []
+    try:
+        if injector_count:
+            procs.append(netutil.start(
+                [sys.executable, INJECTOR, netutil.scenario_path('cv2d'), '--count',
+                 str(injector_count), '--per-step', str(2 * injector_count // steps),
+                 '--seed', str(seed), '--timeout', str(RUN_TIMEOUT)], env))
+        procs.append(netutil.start(argv, env))
+        rc, out, err = netutil.finish(procs[-1], RUN_TIMEOUT + 30)
+        report = None
+        if injector_count:
+            irc, iout, ierr = netutil.finish(procs[0], 60)
+            assert irc == 0, f'injector failed ({irc}):\n{ierr}'
+            report = json.loads(iout.strip().splitlines()[-1])
+    finally:
+        for p in procs:
+            netutil.stop(p)
+    assert rc == 0, f'cmdf-launch {tag} failed ({rc}):\n{out}\n{err}'
+    return netutil.read_record(record), report
+
+
+def test_injected_bad_traffic_changes_no_estimate(tmp_path):
+    """
+    Thousands of bad messages during a run: estimates equal the undisturbed run bit for bit.
+
+    The injector sends stale steps, replays of real messages, rounds >= L, steps far ahead,
+    senders that do not match the topic, NaN/Inf, wrong dims and labels, cut, padded and
+    garbage bytes, absurd sizes, and traffic on topics of sensors that do not exist. Not
+    sent: well-formed messages of current or future steps on a real sensor's topic, which
+    nothing can tell from the real ones without authentication (out of scope).
+    """
+    steps, seed, count = 60, 21, 3000
+    scenario = load_scenario(netutil.scenario_path('cv2d'))
+    with netutil.domain() as dom:
+        clean, _ = _launch(tmp_path, 'clean', dom, steps, seed)
+    with netutil.domain() as dom:
+        began = time.monotonic()
+        dirty, report = _launch(tmp_path, 'dirty', dom, steps, seed, injector_count=count)
+        seconds = time.monotonic() - began
+    assert report['total'] >= 2000, report
+    netutil.check_against_core(dirty, scenario, steps)
+    assert [r['measurements'] for r in dirty] == [r['measurements'] for r in clean]
+    for a, b in zip(dirty, clean):
+        for key in b['estimates']:
+            # JSON floats are written with repr precision: equality is bit for bit.
+            assert a['estimates'][key]['x'] == b['estimates'][key]['x'], (a['k'], key)
+            assert a['estimates'][key]['sigma_f'] == b['estimates'][key]['sigma_f']
+    totals = dict.fromkeys(('malformed', 'foreign', 'stale', 'duplicate'), 0)
+    for key, est in dirty[-1]['estimates'].items():
+        c = est['counters']
+        for name in totals:
+            totals[name] += c[name]
+        # Nothing was lost or replaced: the bad traffic never stood in for a real pair.
+        assert c['dropped'] == 0 and c['degraded'] == 0 and c['mixed'] == 0, (key, c)
+        assert c['rounds'] == steps * scenario.L
+    print(f'injected {report["total"]} messages ({len(report["kinds"])} kinds) in '
+          f'{seconds:.1f} s; counted by the sensors: {totals}')
+    for name, total in totals.items():
+        assert total > 0, (name, totals, report)
+
+
+# Broken scenarios and parameters ------------------------------------------------------------
+
+def _run_one(argv, env):
+    began = time.monotonic()
+    res = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=120)
+    return res, time.monotonic() - began
+
+
+def _check_one_line(res, prog, field):
+    assert res.returncode not in (0, None), (prog, res.returncode, res.stderr)
+    assert 'Traceback' not in res.stderr, res.stderr
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1, (prog, res.stderr)
+    assert lines[0].startswith(f'{prog}: error: '), lines
+    assert field in lines[0], (field, lines[0])
+
+
+def test_every_broken_scenario_through_every_executable(tmp_path):
+    """44 broken files x (plant, sensor, monitor, cmdf-launch): status != 0, one line."""
+    jobs = []
+    for name, (field, _) in sorted(BROKEN_EXPECTED.items()):
+        path = str(BROKEN / f'{name}.yaml')
+        field = path if field is None else field
+        for prog, module in MODULES.items():
+            if prog == 'sensor_group':
+                continue
+            argv = [sys.executable, '-m'] + module + ['--ros-args', '-p', f'scenario:={path}',
+                                                      '-p', 'sensor_id:=1']
+            jobs.append((prog, field, argv))
+        jobs.append(('cmdf-launch', field,
+                     [sys.executable, '-m', 'cmdf_ros.tools.launch', path]))
+    began = time.monotonic()
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        with ThreadPoolExecutor(max_workers=3) as pool:
+            results = list(pool.map(lambda job: _run_one(job[2], env), jobs))
+    seconds = time.monotonic() - began
+    for (prog, field, argv), (res, _) in zip(jobs, results):
+        _check_one_line(res, prog, field)
+    slowest = max(t for _, t in results)
+    print(f'{len(jobs)} runs in {seconds:.1f} s (3 at a time; slowest {slowest:.2f} s)')
+
+
+@pytest.mark.parametrize('prog, args, field', [
+    ('sensor', ['-p', 'sensor_id:=0'], 'sensor_id'),
+    ('sensor', ['-p', 'sensor_id:=-3'], 'sensor_id'),
+    ('sensor', ['-p', 'sensor_id:=7'], 'sensor_id'),
+    ('sensor', ['-p', 'sensor_id:=abc'], 'sensor_id'),
+    ('sensor', ['-p', 'sensor_id:=1', '-p', 'round_deadline:=-1.0'], 'round_deadline'),
+    ('sensor', ['-p', 'sensor_id:=1', '-p', 'round_deadline:=5'], 'round_deadline'),
+    ('sensor', ['-p', 'sensor_id:=1', '-p', 'consensus_rounds:=-2'], 'consensus_rounds'),
+    ('sensor', ['-p', 'sensor_id:=1', '-p', 'steps:=1.5'], 'steps'),
+    ('plant', ['-p', 'mode:=fast'], 'mode'),
+    ('plant', ['-p', 'mode:=3'], 'mode'),
+    ('plant', ['-p', 'seed:=-5'], 'seed'),
+    ('plant', ['-p', 'rate:=-1.0'], 'rate'),
+    ('plant', ['-p', 'wait_for_monitor:=maybe'], 'wait_for_monitor'),
+    ('plant', ['-p', 'ready_timeout:=-1.0'], 'ready_timeout'),
+    ('monitor', ['-p', 'sigma_f_rtol:=-1.0'], 'sigma_f_rtol'),
+    ('monitor', ['-p', 'diagnostics_period:=0.0'], 'diagnostics_period'),
+    ('monitor', ['-p', 'record:=/nonexistent/dir/r.jsonl'], 'record'),
+    ('sensor_group', ['-p', 'round_deadline:=-1.0'], 'round_deadline'),
+    ('sensor_group', ['-p', 'steps:=x'], 'steps'),
+])
+def test_broken_parameters(tmp_path, prog, args, field):
+    """A bad -p value: status != 0 and one line on stderr naming the parameter."""
+    case = netutil.scenario_path('cv2d')
+    argv = ([sys.executable, '-m'] + MODULES[prog] + ['--ros-args', '-p', f'scenario:={case}']
+            + args)
+    with netutil.domain() as dom:
+        res, _ = _run_one(argv, netutil.ros_env(dom, tmp_path / 'log'))
+    _check_one_line(res, prog, field)
+
+
+@pytest.mark.parametrize('ids, problem', [('0-3', 'bad range'), ('x', 'expected ids'),
+                                          ('5-2', 'bad range'), ('1-9', '--ids: sensor 9')])
+def test_sensor_group_rejects_bad_ids(tmp_path, ids, problem):
+    """sensor_group --ids: one line, status 2 (ids beyond N are caught by the sensor check)."""
+    argv = [sys.executable, '-m', 'cmdf_ros.nodes.sensor_group', '--ids', ids, '--ros-args',
+            '-p', f'scenario:={netutil.scenario_path("cv2d")}']
+    with netutil.domain() as dom:
+        res, _ = _run_one(argv, netutil.ros_env(dom, tmp_path / 'log'))
+    _check_one_line(res, 'sensor_group', problem)
+    assert res.returncode == 2
