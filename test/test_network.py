@@ -257,51 +257,69 @@ def _wait_for_lines(path, count, timeout, procs=()):
     raise AssertionError(f'{path}: fewer than {count} lines after {timeout} s')
 
 
+def _last_statuses(path):
+    """Return {hardware_id: status} of the last complete /diagnostics message in a file."""
+    text = path.read_text() if path.exists() else ''
+    # cmdf-echo ends each message with '---': whatever follows the last one may be partial.
+    complete = text[:text.rfind('---')] if '---' in text else ''
+    docs = netutil.yaml_docs(complete) if complete else []
+    return {st['hardware_id']: st for st in docs[-1]['status']} if docs else {}
+
+
 def test_silent_and_degraded_sensors_are_reported(tmp_path):
     """
     Kill sensor 3 of case5 in mid-run (rate mode): /diagnostics says ERROR for it (silent).
 
-    Sensor 4, its only neighbour, completes its rounds at the deadline without it: WARN,
-    degraded (in case5 every U_j is the same, so Sigma^f itself still matches the analytic
-    one; with different sensors it would not, and the status would be ERROR, inconsistent).
-    The others keep reporting, though their own rounds may miss the deadline too.
+    Sensor 4, its neighbour, completes its rounds at the deadline without it: WARN, degraded
+    (the weights it actually used are reported, so its Sigma^f still matches the analytic
+    one). The others keep reporting. /diagnostics is polled until that state shows (bounded),
+    so a slow machine delays the verdict instead of failing it.
     """
     from cmdf_ros.tools import launch
 
     record = str(tmp_path / 'rec.jsonl')
     params = tmp_path / 'p.yaml'
-    # A degraded step takes up to 5 deadlines; silence must be longer than that, or a
-    # sensor that merely lags its (also degraded) neighbours would count as silent.
     params.write_text('/**:\n  ros__parameters:\n    round_deadline: 0.2\n'
                       '    silence_timeout: 3.0\n    diagnostics_period: 0.5\n')
     s = load_scenario(netutil.scenario_path('case5'))
     args = launch.build_parser().parse_args([
         netutil.scenario_path('case5'), '--steps', '0', '--mode', 'rate', '--rate', '20',
         '--params-file', str(params)])
+    diag = tmp_path / 'diagnostics.yaml'
     procs = {}
+    last = {}
     with netutil.domain() as dom:
         env = netutil.ros_env(dom, tmp_path / 'log')
         try:
-            echo = netutil.start([sys.executable, '-m', 'cmdf_ros.tools.echo', '/diagnostics',
-                                  '--domain-id', str(dom), '--timeout', '90'], env)
+            with open(diag, 'w') as out_file:
+                echo = subprocess.Popen(
+                    [sys.executable, '-m', 'cmdf_ros.tools.echo', '/diagnostics',
+                     '--domain-id', str(dom), '--timeout', '120'],
+                    env=env, stdout=out_file, stderr=subprocess.DEVNULL, text=True)
             for name, argv in launch.node_commands(args, s, record):
-                procs[name] = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
-                                               stderr=subprocess.DEVNULL)
+                # stderr kept per child, so that a failure below can say what the node said.
+                with open(tmp_path / f'{name}.err', 'w') as err_file:
+                    procs[name] = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
+                                                   stderr=err_file)
             _wait_for_lines(record, 10, 60, procs.items())
             procs['sensor_3'].kill()
-            time.sleep(5.5)
+            end = time.monotonic() + 45.0
+            while time.monotonic() < end:
+                time.sleep(0.5)
+                last = _last_statuses(diag)
+                if (last.get('sensor_3', {}).get('level') == 'ERROR'
+                        and last.get('sensor_4', {}).get('level') == 'WARN'):
+                    break
         finally:
-            # The echo first: its last message must be from before the others stop.
             netutil.stop(echo)
             for p in procs.values():
                 netutil.stop(p)
-        _, out, err = netutil.finish(echo, 10)
-    last = {s['hardware_id']: s for s in netutil.yaml_docs(out)[-1]['status']}
+    tail = (tmp_path / 'sensor_4.err').read_text()[-3000:]
+    assert last, 'no /diagnostics received'
     assert last['sensor_3']['level'] == 'ERROR' and 'silent' in last['sensor_3']['message']
-    assert last['sensor_4']['level'] == 'WARN', last['sensor_4']
+    assert last['sensor_4']['level'] == 'WARN', (last['sensor_4'], tail)
     assert 'degraded' in last['sensor_4']['message']
     assert int(last['sensor_4']['values']['degraded']) > 0
-    # The others keep reporting (their rounds wait on sensor 4's, so they may be degraded).
     for key in ('sensor_1', 'sensor_2', 'sensor_5'):
         assert 'silent' not in last[key]['message'], last[key]
 
