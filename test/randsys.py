@@ -181,6 +181,17 @@ def equal_c_system(rng, n=None, N=None, L=None):
     return data
 
 
+def block_diagonal(blocks):
+    """Return the block-diagonal matrix of square blocks."""
+    size = sum(b.shape[0] for b in blocks)
+    out = np.zeros((size, size))
+    pos = 0
+    for b in blocks:
+        out[pos:pos + b.shape[0], pos:pos + b.shape[0]] = b
+        pos += b.shape[0]
+    return out
+
+
 def stacked(scenario, i, L):
     """
     Return the paper's stacked matrices of sensor i (0-based) at fusion step L, as a dict.
@@ -201,20 +212,10 @@ def stacked(scenario, i, L):
     h = [1.0 / NL[j] for j in active]
     H = np.vstack([s.H for s in sens])
 
-    def blockdiag(blocks):
-        """Return the block-diagonal matrix of square blocks."""
-        size = sum(b.shape[0] for b in blocks)
-        out = np.zeros((size, size))
-        pos = 0
-        for b in blocks:
-            out[pos:pos + b.shape[0], pos:pos + b.shape[0]] = b
-            pos += b.shape[0]
-        return out
-
-    R_t = blockdiag([hj * s.R for hj, s in zip(h, sens)])
-    R_u = blockdiag([hj * s.R_nominal for hj, s in zip(h, sens)])
-    R_bar = blockdiag([np.array(s.R) for s in sens])
-    dR_bar = blockdiag([s.R_nominal - s.R for s in sens])
+    R_t = block_diagonal([hj * s.R for hj, s in zip(h, sens)])
+    R_u = block_diagonal([hj * s.R_nominal for hj, s in zip(h, sens)])
+    R_bar = block_diagonal([np.array(s.R) for s in sens])
+    dR_bar = block_diagonal([s.R_nominal - s.R for s in sens])
     Ruinv_H = np.linalg.solve(R_u, H)
     return {
         'WL': WL, 'NL': NL, 'active': active, 'H': H, 'R_t': R_t, 'R_u': R_u,

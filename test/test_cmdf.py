@@ -26,17 +26,6 @@ def _close(A, B, tol=1e-9, scale=None):
     assert err <= tol, f'relative error {err:.3g} > {tol:g}'
 
 
-def _blockdiag(blocks):
-    """Return the block-diagonal matrix of square blocks."""
-    size = sum(b.shape[0] for b in blocks)
-    out = np.zeros((size, size))
-    pos = 0
-    for b in blocks:
-        out[pos:pos + b.shape[0], pos:pos + b.shape[0]] = b
-        pos += b.shape[0]
-    return out
-
-
 def _random_measurements(rng, sc, steps):
     """Return random measurements[k][j] of the right sizes (no plant needed for identities)."""
     return [[rng.standard_normal(s.m) * 3.0 for s in sc.sensors] for _ in range(steps)]
@@ -113,7 +102,7 @@ def _centralised_kf(sc, measurements):
     """Return (x (K, n), P (K, n, n)) of a centralised Kalman filter with Q^u and stacked R^u."""
     F = np.array(sc.F)
     H = np.vstack([s.H for s in sc.sensors])
-    R = _blockdiag([np.array(s.R_nominal) for s in sc.sensors])
+    R = rs.block_diagonal([np.array(s.R_nominal) for s in sc.sensors])
     x, P = np.array(sc.x0), np.array(sc.P0)
     xs, Ps = [], []
     for ys in measurements:

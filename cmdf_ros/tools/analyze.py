@@ -26,12 +26,12 @@ import os
 import sys
 
 from . import tables
+from .cli import CliError, EXIT_USAGE, int_at_least, Parser
 
 PROG = 'cmdf-analyze'
 
 EXIT_OK = 0
 EXIT_IO = 1
-EXIT_USAGE = 2
 EXIT_NOT_STABILISABLE = 3
 EXIT_INTERRUPTED = 130
 
@@ -43,38 +43,6 @@ DEFAULT_RUNS = 200
 MAX_PANELS = 12
 
 
-class CliError(Exception):
-    """An error to report as one line on stderr, with the exit status to return."""
-
-    def __init__(self, message, status=EXIT_USAGE):
-        """Keep the message (without the program prefix) and the exit status."""
-        super().__init__(message)
-        self.status = status
-
-
-class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line and do not exit the interpreter."""
-
-    def error(self, message):
-        """Raise instead of printing the usage and exiting, so main() decides."""
-        raise CliError(message, EXIT_USAGE)
-
-
-def _int_at_least(minimum):
-    """Return an argparse type accepting integers >= minimum."""
-    def parse(text):
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f'expected an integer >= {minimum}, got {text!r}') from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f'must be >= {minimum}, got {value}')
-        return value
-    parse.__name__ = f'integer >= {minimum}'
-    return parse
-
-
 def _plot_path(text):
     """Accept a PNG path; refuse other extensions early, before any computation."""
     if not text.lower().endswith('.png'):
@@ -84,7 +52,7 @@ def _plot_path(text):
 
 def build_parser():
     """Return the argument parser of cmdf-analyze."""
-    parser = _Parser(prog=PROG, description='Offline analysis of a CMDF scenario (no ROS).')
+    parser = Parser(prog=PROG, description='Offline analysis of a CMDF scenario (no ROS).')
     parser.add_argument('--json', action='store_true', dest='json_top',
                         help='print one JSON document on stdout instead of tables')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
@@ -97,11 +65,11 @@ def build_parser():
         return p
 
     def add_L(p):
-        p.add_argument('--L', type=_int_at_least(0), default=None, metavar='L',
+        p.add_argument('--L', type=int_at_least(0), default=None, metavar='L',
                        help="consensus rounds (default: the scenario's consensus_rounds)")
 
     def add_steps(p, what):
-        p.add_argument('--steps', type=_int_at_least(1), default=None, metavar='K',
+        p.add_argument('--steps', type=int_at_least(1), default=None, metavar='K',
                        help=f"number of time steps {what} (default: the scenario's steps)")
 
     p = command('check', 'validate and summarise a scenario')
@@ -112,9 +80,9 @@ def build_parser():
     add_L(p)
 
     p = command('sweep-L', 'one-step indices and Phi terms against L = 0..M (Assumption 1)')
-    p.add_argument('--sensor', type=_int_at_least(1), default=1, metavar='I',
+    p.add_argument('--sensor', type=int_at_least(1), default=1, metavar='I',
                    help='sensor id (default: 1)')
-    p.add_argument('--L-max', type=_int_at_least(0), default=DEFAULT_L_MAX, metavar='M',
+    p.add_argument('--L-max', type=int_at_least(0), default=DEFAULT_L_MAX, metavar='M',
                    dest='L_max', help=f'largest L of the sweep (default: {DEFAULT_L_MAX})')
     p.add_argument('--plot', type=_plot_path, default=None, metavar='FILE.png',
                    help='also write the two-panel figure to FILE.png')
@@ -123,10 +91,10 @@ def build_parser():
     add_L(p)
 
     p = command('montecarlo', 'empirical error covariance against Sigma^t and Sigma^f')
-    p.add_argument('--runs', type=_int_at_least(2), default=DEFAULT_RUNS, metavar='R',
+    p.add_argument('--runs', type=int_at_least(2), default=DEFAULT_RUNS, metavar='R',
                    help=f'number of realisations (default: {DEFAULT_RUNS})')
     add_steps(p, 'per run')
-    p.add_argument('--seed', type=_int_at_least(0), default=None, metavar='S',
+    p.add_argument('--seed', type=int_at_least(0), default=None, metavar='S',
                    help="random seed (default: the scenario's seed)")
     add_L(p)
     p.add_argument('--no-progress', action='store_true',
@@ -135,7 +103,7 @@ def build_parser():
     p = command('plot-k', 'traces of the indices against k with the steady-state levels')
     add_steps(p, 'to plot')
     add_L(p)
-    p.add_argument('--sensor', type=_int_at_least(1), default=None, metavar='I',
+    p.add_argument('--sensor', type=int_at_least(1), default=None, metavar='I',
                    help='plot only this sensor (default: every sensor)')
     p.add_argument('--plot', type=_plot_path, required=True, metavar='FILE.png',
                    help='output figure')

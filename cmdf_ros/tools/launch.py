@@ -34,12 +34,12 @@ import tempfile
 import time
 
 from . import tables
+from .cli import CliError, float_at_least, int_at_least, Parser
 
 PROG = 'cmdf-launch'
 
 EXIT_OK = 0
 EXIT_FAILED = 1
-EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 
 GRACE_INT = 5.0
@@ -56,49 +56,8 @@ TAIL_LINES = 12
 _NAMESPACE = re.compile(r'^(/[A-Za-z_][A-Za-z0-9_]*)+$')
 
 
-class CliError(Exception):
-    """An error to report as one line on stderr, with the exit status to return."""
-
-    def __init__(self, message, status=EXIT_USAGE):
-        """Keep the message and the exit status."""
-        super().__init__(message)
-        self.status = status
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise CliError(message, EXIT_USAGE)
-
-
 class _Interrupted(Exception):
     """SIGINT or SIGTERM to the launcher."""
-
-
-def _int_at_least(minimum):
-    def parse(text):
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f'expected an integer >= {minimum}, got {text!r}') from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f'must be >= {minimum}, got {value}')
-        return value
-    parse.__name__ = f'integer >= {minimum}'
-    return parse
-
-
-def _float_at_least(minimum):
-    def parse(text):
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f'expected a number, got {text!r}') from None
-        if not math.isfinite(value) or value < minimum:
-            raise argparse.ArgumentTypeError(f'must be >= {minimum}, got {text}')
-        return value
-    parse.__name__ = f'number >= {minimum}'
-    return parse
 
 
 def _kill_spec(text):
@@ -115,43 +74,43 @@ def _kill_spec(text):
 
 def build_parser():
     """Return the argument parser of cmdf-launch."""
-    p = _Parser(prog=PROG, description='Run a CMDF sensor network (plant, sensors, monitor) '
-                                       'as separate processes in their own ROS domain.')
+    p = Parser(prog=PROG, description='Run a CMDF sensor network (plant, sensors, monitor) '
+                                      'as separate processes in their own ROS domain.')
     p.add_argument('scenario', metavar='SCENARIO', help='scenario YAML file')
-    p.add_argument('--steps', type=_int_at_least(0), default=None,
+    p.add_argument('--steps', type=int_at_least(0), default=None,
                    help='steps to run (default: the scenario value; 0 = until Ctrl-C)')
-    p.add_argument('--seed', type=_int_at_least(0), default=None,
+    p.add_argument('--seed', type=int_at_least(0), default=None,
                    help='noise seed of the plant (default: the scenario value)')
-    p.add_argument('--L', type=_int_at_least(0), default=None, metavar='L',
+    p.add_argument('--L', type=int_at_least(0), default=None, metavar='L',
                    help='consensus rounds per step (default: the scenario value)')
     p.add_argument('--record', metavar='FILE', default=None,
                    help='write JSON Lines, one line per step (see docs/NETWORK.md)')
     p.add_argument('--plot', metavar='FILE.png', default=None,
                    help='write traces of Sigma, Sigma^f, Sigma^t and the empirical MSE over k')
     p.add_argument('--json', action='store_true', help='print the final table as JSON')
-    p.add_argument('--domain-id', type=_int_at_least(0), default=None, metavar='D',
+    p.add_argument('--domain-id', type=int_at_least(0), default=None, metavar='D',
                    help='ROS domain id (default: a free random one in 1..101)')
-    p.add_argument('--timeout', type=_float_at_least(0.0), default=None, metavar='T',
+    p.add_argument('--timeout', type=float_at_least(0.0), default=None, metavar='T',
                    help='give up after T seconds (default 300, or never with --steps 0; '
                         '0 = never)')
     p.add_argument('--mode', choices=('lockstep', 'rate'), default='lockstep',
                    help='lockstep: step k+1 after every estimate of k (default); '
                         'rate: a fixed frequency')
-    p.add_argument('--rate', type=_float_at_least(0.0), default=10.0, metavar='HZ',
+    p.add_argument('--rate', type=float_at_least(0.0), default=10.0, metavar='HZ',
                    help='steps per second in rate mode (default 10; 0 = all at once)')
     p.add_argument('--namespace', metavar='NS', default=None,
                    help='ROS namespace of the whole network, e.g. /cmdf (default: none)')
     p.add_argument('--params-file', metavar='FILE', default=None,
                    help='ROS parameters YAML passed to every node (e.g. config/params/)')
-    p.add_argument('--indices-subscribers', type=_int_at_least(0), default=0,
+    p.add_argument('--indices-subscribers', type=int_at_least(0), default=0,
                    help=argparse.SUPPRESS)
     p.add_argument('--kill', type=_kill_spec, action='append', default=[], metavar='I@K',
                    help='fault injection: SIGKILL sensor I when step K starts (the plant holds '
                         'step K until the process is dead); repeatable')
-    p.add_argument('--restart-after', type=_float_at_least(0.0), default=None, metavar='T',
+    p.add_argument('--restart-after', type=float_at_least(0.0), default=None, metavar='T',
                    help='start every killed sensor again, with the same command line, T s '
                         'after its kill')
-    p.add_argument('--sensors-per-process', type=_int_at_least(1), default=1, metavar='K',
+    p.add_argument('--sensors-per-process', type=int_at_least(1), default=1, metavar='K',
                    help='run K sensor nodes in each sensor process (the sensor_group '
                         'executable; default 1: one process per sensor)')
     return p
