@@ -38,9 +38,11 @@ import yaml
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
 sys.path.insert(0, REPO)
+sys.path.insert(0, os.path.join(REPO, 'test'))
 
 from cmdf_ros.core.scenario import load_scenario  # noqa: E402
 from cmdf_ros.tools import launch  # noqa: E402
+import netutil  # noqa: E402
 
 CASE5 = os.path.join(REPO, 'config', 'scenarios', 'case5.yaml')
 L = 5
@@ -60,17 +62,6 @@ def ring_scenario(path, N):
     with open(path, 'w') as f:
         yaml.safe_dump(data, f)
     return path
-
-
-def _env(domain, log_dir):
-    env = dict(os.environ)
-    for key in ('ROS_STATIC_PEERS', 'ROS_DISCOVERY_SERVER', 'ROS_LOCALHOST_ONLY'):
-        env.pop(key, None)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str(domain)
-    env['ROS_LOG_DIR'] = log_dir
-    env['PYTHONPATH'] = REPO + (os.pathsep + env['PYTHONPATH'] if env.get('PYTHONPATH') else '')
-    return env
 
 
 # Bare barrier -------------------------------------------------------------------------------
@@ -146,7 +137,7 @@ def run_bare(scenario, steps, size, timeout, log_dir):
     """Run the bare barrier on the scenario's graph; return steps/s of the slowest member."""
     domain, lock = launch.pick_domain()
     try:
-        env = _env(domain, log_dir)
+        env = netutil.ros_env(domain, log_dir)
         procs = []
         for i in range(1, scenario.N + 1):
             nbrs = ','.join(str(j) for j in scenario.in_neighbours(i))
@@ -185,8 +176,8 @@ def run_network(path, steps, mode, timeout, log_dir):
                 '--timeout', str(timeout)]
         if mode == 'burst':
             argv += ['--mode', 'rate', '--rate', '0']
-        res = subprocess.run(argv, env=_env(domain, log_dir), capture_output=True, text=True,
-                             timeout=timeout + 60)
+        res = subprocess.run(argv, env=netutil.ros_env(domain, log_dir), capture_output=True,
+                             text=True, timeout=timeout + 60)
     finally:
         if lock is not None:
             lock.close()
