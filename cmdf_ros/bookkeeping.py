@@ -77,10 +77,13 @@ class ConsensusDriver:
     whose messages are overdue, using the sensor's own pair in place of each missing one (the
     missing weight moves to the sensor itself, so the weights still sum to 1); 0 waits forever.
 
-    Liveness: an in-neighbour missing at a deadline from which no message of the running step
-    came at all is marked *absent*; from then on every round mixes without waiting for it (its
-    weight folded into the self weight, counted as ``degraded``) until a message from it
-    arrives, after which it is waited for again from the next step on (`absent`).
+    Liveness: an in-neighbour missing at a deadline is not waited for in the rest of the
+    running step (so a neighbour dying mid-step costs one deadline, not one per round left).
+    If no message of the running step came from it at all it is marked *absent*: from then on
+    every round mixes without waiting for it (its weight folded into the self weight, counted
+    as ``degraded``) until a message from it arrives, after which it is waited for again from
+    the next step on (`absent`). `missed` is, per sensor id - 1, the number of rounds of the
+    last finished step in which that in-neighbour's pair was replaced by the own one.
 
     Fusion coefficients: every round message is a triple (U, V, c) with c the sender's
     coefficient vector (N values, c^(0) = e_sender), mixed with the same effective weights as
@@ -120,6 +123,8 @@ class ConsensusDriver:
         N = filt.scenario.N
         self._unit = np.eye(N)[self.sensor_id - 1]
         self.coefficients = np.zeros(N)   # c_i^(L) of the last finished step
+        self.missed = np.zeros(N)         # rounds each in-neighbour was left out, last step
+        self._missed = np.zeros(N)        # the same, of the running step
         self.absent = {}          # in-neighbour -> None (absent) or the step it is back from
         self._heard = {}          # in-neighbour -> last step of any message from it
         self._expected = frozenset(self.neighbours)   # awaited in the running step
@@ -235,8 +240,9 @@ class ConsensusDriver:
         for j in missing:
             if self._heard.get(j, 0) < self.step:
                 self.absent[j] = None         # nothing at all from it in this step
-        # Absent ones are not waited for in the rounds left; late ones again next round.
-        self._expected = frozenset(j for j in self._expected if self.absent.get(j, 0) is not None)
+        # Neither the absent nor the late are waited for in the rounds left of this step: a
+        # neighbour that died after sending round r then costs one deadline, not L - r.
+        self._expected = self._expected.difference(missing)
         self._mix(key, slot)
         self._pump()
         return True
@@ -271,6 +277,7 @@ class ConsensusDriver:
                 del self.absent[j]
         self._expected = frozenset(j for j in self.neighbours if j not in self.absent)
         self._c_known = True
+        self._missed = np.zeros_like(self._unit)
         self._own = self.filt.begin_step(y) + (self._unit,)
         self._round_started = self._clock()
         if self.L > 0:
@@ -280,17 +287,23 @@ class ConsensusDriver:
         """
         Mix the round `key` from `slot`; refuse (and count) pairs tagged with other rounds.
 
-        A neighbour not awaited (absent) or missing is replaced by the sensor's own triple:
-        its weight is folded into the self weight, for U, V and c alike.
+        A neighbour not awaited (absent, or late at a deadline of this step) is replaced by the
+        sensor's own triple: its weight is folded into the self weight, for U, V and c alike.
         """
         if any((s, r) != key for s, r, _ in slot.values()):
             self.counters.inc('mixed')
             return False
         own = self._own
         received = {self.sensor_id: own}
+        left_out = False
         for j in self.neighbours:
-            received[j] = slot[j][2] if j in slot and j in self._expected else own
-        if len(self._expected) < len(self.neighbours) or not self._expected.issubset(slot):
+            if j in slot and j in self._expected:
+                received[j] = slot[j][2]
+            else:
+                received[j] = own
+                self._missed[j - 1] += 1
+                left_out = True
+        if left_out:
             self.counters.inc('degraded')
         c = None
         weights = self.filt.weights
@@ -314,6 +327,7 @@ class ConsensusDriver:
         c = self._own[2]
         self.coefficients = (np.array(c, dtype=float) if self._c_known and c is not None
                              else np.zeros_like(self._unit))
+        self.missed = self._missed
         self.busy = False
         self.finished = self.step
         self._own = None
@@ -423,15 +437,23 @@ class StepAssembler:
     """
     Join the truth and every sensor's estimate of each step, in step order (the monitor).
 
-    A step is handed out when it is complete, or, with a timeout, when it has waited longer
-    than the timeout since its first estimate arrived (then with the missing parts absent).
-    The truth does not start the clock: in rate mode the plant may run far ahead of the
-    sensors, and a step is late only when some sensor has reported it and another has not.
+    A step is handed out when it is complete; or *settled*: its truth is in and every sensor
+    missing from it is one that a sensor which did report says it went without
+    (``left_out(estimate)``, the ids an estimate's sender replaced by its own pair at a round
+    deadline, so the evidence is the sensors' own deadline), and that has stayed so for
+    ``grace`` seconds (a neighbour of a dead sensor is itself late by about one deadline,
+    and its own neighbours may give up on it a moment before it comes); or, with a timeout,
+    when it has waited longer than the timeout since its first estimate arrived. The missing
+    sensors are then absent. The truth does not start the clock: in rate mode the plant may
+    run far ahead of the sensors, and a step is late only when some sensor has reported it and
+    another has not.
     """
 
-    def __init__(self, ids):
-        """Expect estimates from every id in `ids`."""
+    def __init__(self, ids, left_out=None):
+        """Expect estimates from every id in `ids`; `left_out` maps an estimate to ids."""
         self.ids = tuple(sorted(int(i) for i in ids))
+        self._left_out = left_out
+        self._evidence = {}       # step -> when its missing sensors were all accounted for
         self.next_step = 1
         self._truth = {}
         self._estimates = {}
@@ -472,6 +494,29 @@ class StepAssembler:
         self._touch(step, now)
         return 'ok'
 
+    def _settled(self, k, ests, now, grace):
+        if self._left_out is None or k not in self._truth or not ests or now is None:
+            return False
+        missing = {i for i in self._expected(k) if i not in ests}
+        for est in ests.values():
+            missing.difference_update(self._left_out(est))
+        if missing:
+            self._evidence.pop(k, None)
+            return False
+        return now - self._evidence.setdefault(k, now) >= grace
+
+    def settling(self):
+        """Tell whether the next step waits only for the grace of its evidence to pass."""
+        return self.next_step in self._evidence
+
+    def went_without(self, ests):
+        """Return the ids that some estimate of `ests` says its sender went without."""
+        out = set()
+        if self._left_out is not None:
+            for est in ests.values():
+                out.update(self._left_out(est))
+        return out
+
     def pending_steps(self):
         """Return the steps with some estimate in, not yet handed out, ascending."""
         return sorted(self._first)
@@ -480,7 +525,7 @@ class StepAssembler:
         """Tell whether the truth of `step` is in and the step not yet handed out."""
         return step in self._truth
 
-    def pop_ready(self, now=None, timeout=None):
+    def pop_ready(self, now=None, timeout=None, grace=0.0):
         """Return [(step, truth or None, {sender: estimate})] ready in order, and forget them."""
         out = []
         while True:
@@ -491,7 +536,7 @@ class StepAssembler:
             # that a step whose parts all went missing does not block the ones after it.
             overdue = (timeout is not None and now is not None and bool(self._first)
                        and now - min(self._first.values()) > timeout)
-            if not complete and not overdue:
+            if not complete and not overdue and not self._settled(k, ests, now, grace):
                 return out
             if not complete:
                 # Whoever is missing from an overdue step is not waited for any more, until
@@ -502,6 +547,7 @@ class StepAssembler:
                         self.absent[i] = None
             out.append((k, self._truth.pop(k, None), self._estimates.pop(k, {})))
             self._first.pop(k, None)
+            self._evidence.pop(k, None)
             self.next_step += 1
             for i in [i for i, back in self.absent.items()
                       if back is not None and back < self.next_step]:
@@ -598,13 +644,15 @@ def verdict(silent, sigma_f_error, sigma_f_rtol, overconfident, faults, relation
     """
     Return (level, message) of one sensor for /diagnostics.
 
-    ERROR when silent, numerically unhealthy (`health`: the problems found in its covariance
-    or its indices) or when its reported Sigma^f differs from the analytic one by more than
-    `sigma_f_rtol` (a consensus fault); WARN when the filter is overconfident (Sigma^t is not
-    <= Sigma^f) or degraded (protocol fault counters not zero); else OK.
+    ERROR when silent (`silent` True, or a string saying why), numerically unhealthy
+    (`health`: the problems found in its covariance or its indices) or when its reported
+    Sigma^f differs from the analytic one by more than `sigma_f_rtol` (a consensus fault);
+    WARN when the filter is overconfident (Sigma^t is not <= Sigma^f) or degraded (protocol
+    fault counters not zero); else OK.
     """
     if silent:
-        return ERROR, 'silent: no estimate within the timeout'
+        return ERROR, 'silent: ' + (silent if isinstance(silent, str)
+                                    else 'no estimate within the timeout')
     if health:
         return ERROR, f'numerical: {health}'
     if sigma_f_error is not None and not sigma_f_error <= sigma_f_rtol:

@@ -22,7 +22,7 @@ consensus      header: 3, U: n*n [n], V: n, c: N                         step, r
 measurement    header: 2, y: m_i                                         step, sender
 truth          header: 2, x: n, y1: m_1, ..., yN: m_N                    step, sensors (N)
 estimate       header: 3, x: n, sigma_f: n*n [n], counters: C,           step, sender, stamp
-               coefficients: N, rejoin: 2, health: 1
+               coefficients: N, rejoin: 2, health: 1, missed: N
 indices        header: 2, sigma, sigma_f, sigma_t: n*n [n] each,         step, sender
                stats: S
 steady         header: 3, sigma_prior, sigma, sigma_f_prior, sigma_f,    sensors (N), n,
@@ -38,6 +38,9 @@ ready          header: 2                                                 role, s
 - ``estimate.rejoin`` is (source, s) on the first estimate after a rejoin: the sensor started
   from in-neighbour source's posterior of step s (source 0: from x0, P0); (0, 0) otherwise.
 - ``estimate.health`` is a bit mask of `cmdf_ros.bookkeeping.HEALTH_BITS` (0 = healthy).
+- ``estimate.missed`` counts, per sensor id - 1, the rounds of this step in which that
+  in-neighbour's pair did not come in time (or it was absent) and the sender's own pair stood
+  in for it; the monitor takes it as evidence that the neighbour is down.
 - ``estimate.counters`` are the sensor's protocol counters, in the order of
   `cmdf_ros.bookkeeping.COUNTER_NAMES` (C values).
 - ``indices.stats`` are, in the order of `STATS_NAMES` (S values): the relative Frobenius
@@ -94,7 +97,8 @@ HEADERS = {
 _FIXED_LABELS = {
     ('header', 'U', 'V', 'c'): 'consensus',
     ('header', 'y'): 'measurement',
-    ('header', 'x', 'sigma_f', 'counters', 'coefficients', 'rejoin', 'health'): 'estimate',
+    ('header', 'x', 'sigma_f', 'counters', 'coefficients', 'rejoin', 'health',
+     'missed'): 'estimate',
     ('header', 'sigma', 'sigma_f', 'sigma_t', 'stats'): 'indices',
     ('header',) + STEADY_KEYS + ('trace_bound',): 'steady',
     ('header',): 'ready',
@@ -481,6 +485,7 @@ class Estimate(NamedTuple):
     coefficients: np.ndarray = None
     rejoin: tuple = (0, 0)
     health: int = 0
+    missed: np.ndarray = None
 
 
 class EstimateCodec(_Codec):
@@ -488,7 +493,8 @@ class EstimateCodec(_Codec):
     ``estimate`` messages of state size n.
 
     encode(step, sender, stamp, x, sigma_f, counters, coefficients=None, rejoin=(0, 0),
-    health=0); `max_sender` is N (the length of coefficients; None sends zeros: unknown).
+    health=0, missed=None); `max_sender` is N (the length of coefficients and missed; None
+    sends zeros: unknown coefficients, nobody missed).
     """
 
     def __init__(self, n, max_sender):
@@ -498,16 +504,19 @@ class EstimateCodec(_Codec):
         C = len(COUNTER_NAMES)
         self._wire = _Wire('estimate', [('header', 3, 3), ('x', n, n), ('sigma_f', n * n, n),
                                         ('counters', C, C), ('coefficients', N, N),
-                                        ('rejoin', 2, 2), ('health', 1, 1)])
+                                        ('rejoin', 2, 2), ('health', 1, 1),
+                                        ('missed', N, N)])
         self._c_start = 3 + n + n * n + C
 
     def _values(self, step, sender, stamp, x, sigma_f, counters, coefficients=None,
-                rejoin=(0, 0), health=0):
+                rejoin=(0, 0), health=0, missed=None):
         # `counters` maps every name of COUNTER_NAMES to a count.
-        c = np.zeros(self.max_sender) if coefficients is None else np.ravel(coefficients)
+        zeros = np.zeros(self.max_sender)
+        c = zeros if coefficients is None else np.ravel(coefficients)
         return np.concatenate(((float(step), float(sender), float(stamp)), np.ravel(x),
                                np.ravel(sigma_f), [float(counters[c]) for c in COUNTER_NAMES],
-                               c, [float(rejoin[0]), float(rejoin[1]), float(health)]))
+                               c, [float(rejoin[0]), float(rejoin[1]), float(health)],
+                               zeros if missed is None else np.ravel(missed)))
 
     def decode_header(self, msg, expect_sender=None):
         """Return (step, sender) only: the layout and header are checked, the body is not."""
@@ -528,9 +537,13 @@ class EstimateCodec(_Codec):
         source = _integer(data[c1], 'estimate', 'rejoin', sender, 0, self.max_sender)
         since = _integer(data[c1 + 1], 'estimate', 'rejoin', sender, 0)
         health = _integer(data[c1 + 2], 'estimate', 'health', sender, 0)
+        missed = data[c1 + 3:]
+        if not (np.all(missed >= 0) and np.array_equal(missed, np.floor(missed))):
+            raise CodecError('estimate', 'missed', 'not all counts (integers >= 0): '
+                             f'{missed.tolist()}', sender)
         return Estimate(step, sender, float(data[2]), x.copy(), sf.copy(),
                         {c: int(v) for c, v in zip(COUNTER_NAMES, counts)},
-                        data[c0:c1].copy(), (source, since), health)
+                        data[c0:c1].copy(), (source, since), health, missed.copy())
 
 
 # Indices ------------------------------------------------------------------------------------

@@ -156,6 +156,8 @@ def test_every_broken_scenario_through_every_executable(tmp_path):
     ('sensor', ['-p', 'sensor_id:=1', '-p', 'round_deadline:=5'], 'round_deadline'),
     ('sensor', ['-p', 'sensor_id:=1', '-p', 'consensus_rounds:=-2'], 'consensus_rounds'),
     ('sensor', ['-p', 'sensor_id:=1', '-p', 'steps:=1.5'], 'steps'),
+    ('sensor', ['-p', 'sensor_id:=1', '-p', "kill_at:='10'"], 'kill_at'),
+    ('sensor', ['-p', 'sensor_id:=1', '-p', "kill_at:='10:3'"], 'kill_at: round 3'),
     ('plant', ['-p', 'mode:=fast'], 'mode'),
     ('plant', ['-p', 'mode:=3'], 'mode'),
     ('plant', ['-p', 'seed:=-5'], 'seed'),

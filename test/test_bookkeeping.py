@@ -334,6 +334,37 @@ def test_absent_neighbour_is_not_waited_for_until_it_speaks_again():
     assert sent[-1] == (3, 1) and d.absent == {}
 
 
+def test_neighbour_late_mid_step_costs_one_deadline_and_is_reported_as_missed():
+    """
+    A neighbour that sent round 0 and then went quiet: one deadline in the step, not L - 1.
+
+    Round 1 waits for 3 until the deadline; round 2 is mixed as soon as 1's pair is in (3 is
+    not waited for again in this step); `missed` counts the rounds 3 was left out of, and it
+    is waited for again in the next step (it spoke in this one, so it is not absent).
+    """
+    d, sent, estimates, now = _single(L=3)
+    d.on_measurement(1, np.array([0.5]))
+    d.on_round(1, 0, 1, _pair())
+    d.on_round(1, 0, 3, _pair())
+    assert sent[-1] == (1, 1)
+    d.on_round(1, 1, 1, _pair())
+    assert sent[-1] == (1, 1)                 # waiting for 3's round 1
+    now[0] = 1.5
+    assert d.check_deadline() and sent[-1] == (1, 2)
+    d.on_round(1, 2, 1, _pair())              # no second deadline
+    assert estimates == [1] and d.absent == {}
+    assert d.missed.tolist() == [0.0, 0.0, 2.0]
+    assert d.counters['dropped'] == 1 and d.counters['degraded'] == 2
+    d.on_measurement(2, np.array([0.4]))
+    d.on_round(2, 0, 1, _pair())
+    assert sent[-1] == (2, 0)                 # 3 is waited for again
+    d.on_round(2, 0, 3, _pair())
+    for rnd in (1, 2):
+        d.on_round(2, rnd, 1, _pair())
+        d.on_round(2, rnd, 3, _pair())
+    assert estimates == [1, 2] and d.missed.tolist() == [0.0, 0.0, 0.0]
+
+
 def test_rejoin_starts_from_a_neighbour_estimate():
     """A first measurement of step > 1 holds until a neighbour's posterior is handed over."""
     s = _scenario('example1', 1)
@@ -388,3 +419,47 @@ def test_step_collector_and_assembler_skip_absent_sensors():
     assert a.pop_ready(now=6.2, timeout=5.0) == [(3, 't3', {1: 'e31'})]
     a.add_truth(4, 't4', now=6.3)
     assert a.pop_ready(now=6.3, timeout=5.0) == []   # step 4 waits for both again
+
+
+def test_step_assembler_settles_a_step_on_the_neighbours_evidence():
+    """
+    A step missing sensor 3 goes out when a sensor that reported went without it.
+
+    It goes out after the grace. Without evidence (or with evidence about someone else) it
+    waits for the timeout; a sensor that is merely slow, with nobody reporting it missed, is
+    waited for; and one that comes within the grace makes the step complete.
+    """
+    def left_out(est):
+        return est[1]
+
+    a = bk.StepAssembler([1, 2, 3], left_out=left_out)
+    a.add_truth(1, 't1', now=0.0)
+    a.add_estimate(1, 1, ('e11', ()), now=0.0)
+    a.add_estimate(1, 2, ('e12', (1,)), now=0.0)          # evidence about 1, who is here
+    assert a.pop_ready(now=0.1, timeout=5.0) == []
+    a.add_estimate(2, 1, ('e21', ()), now=0.2)
+    a.add_estimate(2, 2, ('e22', (3,)), now=0.2)
+    a.add_truth(2, 't2', now=0.2)
+    assert a.pop_ready(now=0.2, timeout=5.0) == []         # step 1 still waits for 3
+    assert [k for k, _, _ in a.pop_ready(now=5.1, timeout=5.0)] == [1, 2]
+    assert a.absent == {3: None}
+    b = bk.StepAssembler([1, 2, 3], left_out=left_out)
+    b.add_estimate(1, 2, ('e12', (3,)), now=0.0)
+    assert b.pop_ready(now=0.0, timeout=5.0) == []         # 1 is slow: nobody missed it
+    b.add_estimate(1, 1, ('e11', ()), now=0.0)
+    assert b.pop_ready(now=0.0, timeout=5.0) == []         # no truth yet
+    b.add_truth(1, 't1', now=0.0)
+    assert b.pop_ready(now=0.0, timeout=5.0, grace=0.1) == [] and b.settling()
+    out = b.pop_ready(now=0.1, timeout=5.0, grace=0.1)
+    assert [k for k, _, _ in out] == [1] and sorted(out[0][2]) == [1, 2]
+    assert not b.settling()
+    assert b.absent == {3: None} and b.went_without(out[0][2]) == {3}
+    assert bk.StepAssembler([1, 2]).went_without({1: 'x'}) == set()
+    c = bk.StepAssembler([1, 2, 3], left_out=left_out)
+    c.add_truth(1, 't1', now=0.0)
+    c.add_estimate(1, 1, ('e11', (2,)), now=0.0)
+    c.add_estimate(1, 3, ('e13', (2,)), now=0.0)
+    assert c.pop_ready(now=0.05, timeout=5.0, grace=0.1) == []
+    c.add_estimate(1, 2, ('e12', ()), now=0.08)           # late, not dead
+    out = c.pop_ready(now=0.08, timeout=5.0, grace=0.1)
+    assert len(out[0][2]) == 3 and c.absent == {}

@@ -89,10 +89,16 @@ def test_estimate_round_trip_with_counters():
     assert described['sigma_f'] == P.tolist()
     assert got.coefficients.tolist() == [0.0] * 5 and got.rejoin == (0, 0) and got.health == 0
     coeffs = np.array([0.2, 0.0, 0.3, 0.5, 0.0])
-    raw = e.encode_raw(7, 4, 1.0, np.arange(3.0), P, counters, coeffs, (2, 6), 8)
+    assert got.missed.tolist() == [0.0] * 5
+    raw = e.encode_raw(7, 4, 1.0, np.arange(3.0), P, counters, coeffs, (2, 6), 8,
+                       [0, 0, 2, 0, 1])
     got = e.decode(raw, 4)
     assert np.array_equal(got.coefficients, coeffs) and got.rejoin == (2, 6)
-    assert got.health == 8
+    assert got.health == 8 and got.missed.tolist() == [0, 0, 2, 0, 1]
+    bad = e.encode_raw(7, 4, 1.0, np.arange(3.0), P, counters, coeffs, (2, 6), 8,
+                       [0, 0, 0.5, 0, 1])
+    with pytest.raises(codec.CodecError, match=r'^estimate\.missed from sender 4: not all'):
+        e.decode(bad, 4)
 
 
 def test_indices_round_trip_allows_nan_stats():

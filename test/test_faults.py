@@ -9,6 +9,7 @@ phi_terms_from_coefficients), so a fault changes the weights but never the bookk
 """
 
 import json
+import re
 import sys
 
 from cmdf_ros.core.cmdf import correct
@@ -133,6 +134,18 @@ def _stamp(d):
     return st['sec'] + 1e-9 * st['nanosec']
 
 
+def _time_to_error(err, diags, sensor):
+    """Return seconds from the kill (cmdf-launch's wall-clock report) to the first ERROR."""
+    match = re.search(rf'killed sensor {sensor} \(SIGKILL.* at ([0-9.]+)\)?', err)
+    assert match, err
+    killed_at = float(match.group(1))
+    mine = [(d, s) for d in diags for s in d['status'] if s['hardware_id'] == f'sensor_{sensor}']
+    errors = [_stamp(d) for d, s in mine if s['level'] == 'ERROR' and _stamp(d) > killed_at]
+    assert errors, [s for _, s in mine][-3:]
+    assert 'silent' in mine[-1][1]['message'], mine[-1][1]
+    return min(errors) - killed_at
+
+
 def test_killed_sensor_survivors_go_on_and_the_monitor_follows_the_weights(tmp_path):
     """
     cv2d (ring of 6), --kill 3@10 in lockstep: the run finishes, sensor 3 ERROR, 2 and 4 WARN.
@@ -163,19 +176,16 @@ def test_killed_sensor_survivors_go_on_and_the_monitor_follows_the_weights(tmp_p
     table = json.loads(out)
     status = {row['id']: row['status'] for row in table['sensors']}
     assert status[3].startswith('ERROR') and 'killed@10' in status[3]
-    # ERROR (silent) within two silence timeouts of the kill (step 9 recorded just before).
-    killed_at = records[8]['stamp']
-    error_at = min(_stamp(d) for d in diags for s in d['status']
-                   if s['hardware_id'] == 'sensor_3' and s['level'] == 'ERROR')
-    assert 'silent' in [s for d in diags for s in d['status']
-                        if s['hardware_id'] == 'sensor_3'][-1]['message']
-    assert error_at - killed_at < 2 * SILENCE, error_at - killed_at
+    # ERROR (silent) within two round deadlines of the kill: the neighbours' deadline is the
+    # evidence, not the monitor's much longer silence timeout.
+    delay = _time_to_error(err, diags, 3)
+    assert delay < 2 * DEADLINE, delay
     final = {s['hardware_id']: s for s in diags[-1]['status']}
     for key in ('sensor_2', 'sensor_4'):
         assert final[key]['level'] == 'WARN' and 'degraded' in final[key]['message'], final[key]
     for key in ('sensor_1', 'sensor_5', 'sensor_6'):
         assert final[key]['level'] in ('OK', 'WARN'), final[key]
-    print(f'time to ERROR after the kill: {error_at - killed_at:.2f} s')
+    print(f'time to ERROR after the kill: {delay:.3f} s (round deadline {DEADLINE} s)')
 
 
 def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path):

@@ -217,6 +217,13 @@ def test_nodes_reject_bad_input_with_one_line(tmp_path, module, prog, args, expe
     (['{case5}', '--plot', 'x.jpg'], '--plot'),
     (['{case5}', '--L', '-1'], '--L'),
     (['{case5}', '--namespace', 'no_slash'], '--namespace'),
+    (['{case5}', '--kill', '3'], '--kill'),
+    (['{case5}', '--kill', '3@x'], '--kill'),
+    (['{case5}', '--kill', '3@10:-1'], '--kill'),
+    (['{case5}', '--kill', '9@10'], '--kill: sensor 9'),
+    (['{case5}', '--kill', '3@10:5'], '--kill: round 5 is not in 0..4'),
+    (['{case5}', '--kill', '3@10:1', '--kill', '3@20'], '--kill: sensor 3@10:1 must be'),
+    (['{case5}', '--restart-after', '1'], '--restart-after: needs --kill'),
 ])
 def test_launcher_validates_before_starting(tmp_path, args, expect):
     """cmdf-launch refuses bad input with one line before any child starts."""

@@ -63,6 +63,11 @@ class MonitorParams:
     silence_timeout: float = param(
         5.0, 'Seconds a step may wait for a sensor before the sensor counts as silent.',
         common.at_least(0.0))
+    round_deadline: float = param(
+        5.0, "The sensors' round deadline (the same parameter, so one params file sets both): "
+             'a step that misses only sensors its neighbours went without is handed out '
+             'round_deadline / 4 after that is known, the dead sensor ERROR.',
+        common.at_least(0.0))
     diagnostics_period: float = param(1.0, 'Seconds between two /diagnostics messages.',
                                       common.at_least(0.01))
     indices_subscribers: int = param(
@@ -106,11 +111,16 @@ class MonitorNode(Node):
         self._history = {}                              # step -> state (the last 256)
         start = np.broadcast_to(scenario.P0, (N, n, n))
         self.state = {'sigma': start.copy(), 'sigma_f': start.copy(), 'sigma_t': start.copy()}
-        self.assembler = StepAssembler(self.ids)
+        self._history[0] = self.state
+        # The sensors' round deadlines settle a step missing a dead sensor (its neighbours
+        # went on without it), long before the monitor's own silence_timeout would.
+        self.assembler = StepAssembler(self.ids, left_out=_left_out)
+        self._levels = dict.fromkeys(self.ids, -1)      # as last published on /diagnostics
+        self._last = dict.fromkeys(self.ids, 0)         # last step whose indices it has
         self.stats = ErrorStats(N, n)
         self.rates = {i: RateMeter() for i in self.ids}
         self.latest = {i: {} for i in self.ids}     # what /diagnostics reports per sensor
-        self.silent = dict.fromkeys(self.ids, False)
+        self.silent = dict.fromkeys(self.ids, '')      # '' or why it counts as silent
         self.late = dict.fromkeys(self.ids, 0)
         self.last_seen = dict.fromkeys(self.ids, time.monotonic())
         self.k = 0
@@ -149,6 +159,10 @@ class MonitorNode(Node):
         self._wait = common.start_wait(cfg.ready_timeout)
         self._barrier_timer = self.create_timer(common.BARRIER_PERIOD, self._check_barrier)
         self._diag_timer = self.create_timer(cfg.diagnostics_period, self._on_diag_timer)
+        # A step settled on the neighbours' evidence goes out when its grace has passed, even
+        # if no further message comes to trigger it.
+        self.grace = cfg.round_deadline / 4
+        self._settle_timer = self.create_timer(max(0.01, self.grace / 2), self._on_settle_timer)
         self.get_logger().info(f'monitor of {scenario.name}: N={N}, n={n}, L={self.L}, '
                                f'steps={self.steps or "unbounded"}')
 
@@ -197,7 +211,7 @@ class MonitorNode(Node):
             now = time.monotonic()
             self.rates[i].tick(now)
             self.last_seen[i] = now
-            self.silent[i] = False
+            self.silent[i] = ''
             self.latest[i]['counters'] = est.counters
             status = self.assembler.add_estimate(est.step, i, est, now)
             if status == 'stale':
@@ -218,9 +232,14 @@ class MonitorNode(Node):
             # step-based test cannot see that (no estimate starts its clock): all silent.
             waiting = self.assembler.has_truth(self.assembler.next_step)
             if waiting and now - max(self.last_seen.values()) > self.cfg.silence_timeout:
-                self.silent = dict.fromkeys(self.ids, True)
+                self.silent = dict.fromkeys(self.ids, 'no sensor has reported for '
+                                            f'{self.cfg.silence_timeout:g} s')
         if not self.done.done():
             self._publish_diagnostics()
+
+    def _on_settle_timer(self):
+        if self._barrier_timer is None and self.assembler.settling():
+            self._process(time.monotonic())
 
     # One step -------------------------------------------------------------------------------
 
@@ -228,7 +247,7 @@ class MonitorNode(Node):
         # Always with the silence timeout: a step that lacks a dead sensor's estimate is handed
         # out when it is overdue, and the dead sensor is not waited for after that.
         timeout = self.cfg.silence_timeout if self.cfg.silence_timeout > 0 else timeout
-        for k, truth, ests in self.assembler.pop_ready(now, timeout):
+        for k, truth, ests in self.assembler.pop_ready(now, timeout, self.grace):
             self._step(k, truth, ests)
             if self.steps and k >= self.steps:
                 self._finish()
@@ -265,24 +284,35 @@ class MonitorNode(Node):
 
     def _catch_up(self, k, i):
         """
-        Carry sensor i's indices over steps it reported too late for (after a rejoin).
+        Carry sensor i's indices over steps it reported too late for.
 
-        From its rejoin source's indices at the rejoin step s, through k - 1, with the
-        coefficient rows of its late estimates; exact when every late estimate came.
+        After a rejoin: from its rejoin source's indices at the rejoin step s, through k - 1,
+        with the coefficient rows of its late estimates (W^L where one is missing; exact when
+        every late estimate came). Otherwise (a sensor that was slow, not dead, when the step
+        was settled without it): from its own indices at the last step the monitor has, when
+        a late estimate came for every step in between (else it stays frozen, and says so).
         """
         late = self._late.pop(i, {})
         self._caught[i] = late
         starts = [(t, e.rejoin) for t, e in late.items() if e.rejoin[1] and t < k]
-        if not starts:
-            return
-        t0, (source, since) = max(starts)
+        a = i - 1
+        if starts:
+            t0, (source, since) = max(starts)
+        else:
+            t0, source, since = None, None, self._last[i]
+            if not all(t in late for t in range(since + 1, k)):
+                self.get_logger().warning(
+                    f'step {k}: sensor {i} is back after steps {since + 1}..{k - 1} without '
+                    'an estimate of each: its indices stay those of step '
+                    f'{since}', throttle_duration_sec=5.0)
+                return
         base = self._history.get(since)
         if base is None:
             return
-        a = i - 1
         cur = {key: base[key].copy() for key in base}
-        for key in cur:
-            cur[key][a] = cur[key][source - 1] if source else self.scenario.P0
+        if source is not None:
+            for key in cur:
+                cur[key][a] = cur[key][source - 1] if source else self.scenario.P0
         for t in range(since + 1, k):
             C = self.terms.WL.copy()
             if t in late and late[t].coefficients.any():
@@ -296,6 +326,11 @@ class MonitorNode(Node):
             mat = self.state[key].copy()
             mat[a] = cur[key][a]
             self.state[key] = mat
+        self._last[i] = k - 1
+        if source is None:
+            self.get_logger().info(f'step {k}: sensor {i} late for steps {since + 1}..{k - 1}; '
+                                   'indices carried over them')
+            return
         self.get_logger().info(f'step {k}: sensor {i} rejoined at step {t0} from '
                                + (f'sensor {source}' if source else 'x0, P0')
                                + f'; indices carried over steps {since + 1}..{k - 1}')
@@ -305,6 +340,7 @@ class MonitorNode(Node):
         for i in ests:
             if i in self._late:
                 self._catch_up(k, i)
+        dropped_by = self.assembler.went_without(ests)
         self._rejoins(k, ests)
         old = self.state
         res = indices.index_step(self.scenario, self._terms(ests), old['sigma'],
@@ -363,6 +399,7 @@ class MonitorNode(Node):
             if k == 1:
                 record['run'] = {'scenario': self.cfg.scenario, 'name': self.scenario.name,
                                  'N': self.N, 'n': self.n, 'L': self.L, 'steps': self.steps}
+        worse = False
         for i in self.ids:
             a = i - 1
             est = ests.get(i)
@@ -370,14 +407,19 @@ class MonitorNode(Node):
             latest.update(step=k, sigma=sigma[a], sigma_f=sigma_f[a], sigma_t=sigma_t[a],
                           overconfident=bool(overconfident[a]))
             if est is None:
-                self.silent[i] = True
+                if not self.silent[i]:
+                    self.silent[i] = (f'no estimate of step {k}; its neighbours went on '
+                                      'without it (round deadline)' if i in dropped_by else
+                                      f'no estimate of step {k} within the timeout')
             else:
+                self._last[i] = k
                 latest['sigma_f_rel_err'] = float(rel_err[a])
                 latest['max_sigma_f_rel_err'] = max(float(rel_err[a]),
                                                     latest.get('max_sigma_f_rel_err', 0.0))
             level, _ = verdict(self.silent[i], latest.get('sigma_f_rel_err'),
                                self.cfg.sigma_f_rtol, latest['overconfident'],
                                _faults(latest.get('counters', {})), health=self.health[i])
+            worse = worse or level > self._levels[i]
             stats = {'sigma_f_rel_err': rel_err[a], 'sq_err': sq[a], 'mse': mse[a],
                      'nees': nees[a], 'nees_t': nees_t[a], 'level': level}
             if publish:
@@ -406,6 +448,9 @@ class MonitorNode(Node):
                     for t, e in sorted(late.items())]
             self._record.write(json.dumps(record) + '\n')
             self._record.flush()
+        if worse and not self.done.done():
+            # A sensor got worse (e.g. went silent): say so now, not at the next period.
+            self._publish_diagnostics()
 
     # Diagnostics ----------------------------------------------------------------------------
 
@@ -423,6 +468,7 @@ class MonitorNode(Node):
                 level, message = verdict(self.silent[i], latest.get('sigma_f_rel_err'),
                                          self.cfg.sigma_f_rtol, latest['overconfident'],
                                          faults, relation, self.health[i])
+                self._levels[i] = level
                 level = _LEVEL_BYTES[level]
             else:
                 level = DiagnosticStatus.STALE
@@ -467,6 +513,11 @@ class MonitorNode(Node):
             self._record.close()
             self._record = None
         return super().destroy_node()
+
+
+def _left_out(est):
+    """Return the ids an estimate's sender mixed without at some round of its step."""
+    return () if est.missed is None else (np.flatnonzero(est.missed) + 1).tolist()
 
 
 def _faults(counters):

@@ -13,6 +13,9 @@ latched ready flag on ``ready`` once every expected endpoint is matched.
 """
 
 from dataclasses import dataclass
+import os
+import signal
+import sys
 import time
 
 import numpy as np
@@ -32,6 +35,9 @@ from ..core.scenario import load_scenario
 
 MEASUREMENT_WINDOW = 10000
 """A measurement more steps than this ahead of the step running is dropped as foreign."""
+
+KILL_NOTE = 'fault injection: SIGKILL'
+"""Start of the stderr line a sensor writes just before kill_at kills it (cmdf-launch reads it)."""
 
 
 @dataclass(frozen=True)
@@ -57,6 +63,27 @@ class SensorParams:
     rejoin_timeout: float = param(
         3.0, 'Rejoin (first measurement of a step > 1): seconds to wait for an in-neighbour '
              'estimate to start from before starting from x0, P0.', common.at_least(0.0))
+    kill_at: str = param(
+        '', "Fault injection (cmdf-launch --kill I@K:R): 'K:R' makes this sensor SIGKILL "
+            "itself right after its round-R pair of step K was acknowledged, mid-step; "
+            "empty = never.")
+
+
+def _kill_at(text, L):
+    """Parse the kill_at parameter 'K:R' into (K, R), or None when empty."""
+    if not text.strip():
+        return None
+    step, sep, rnd = text.partition(':')
+    try:
+        out = (int(step), int(rnd))
+    except ValueError:
+        out = None
+    if not sep or out is None or out[0] < 1 or out[1] < 0:
+        raise common.ParamError('kill_at', f"expected 'STEP:ROUND' such as '10:1', got "
+                                f'{text!r}')
+    if out[1] >= L:
+        raise common.ParamError('kill_at', f'round {out[1]} is not in 0..{L - 1} (L = {L})')
+    return out
 
 
 class SensorNode(Node):
@@ -77,6 +104,7 @@ class SensorNode(Node):
         self.L = common.resolve_L(cfg.consensus_rounds, scenario)
         self.steps = common.resolve_steps(cfg.steps, scenario)
         self.filter = SensorFilter(scenario, i, self.L)
+        self._kill_at = _kill_at(cfg.kill_at, self.L)
         self.neighbours = self.filter.neighbours
         self._consensus = codec.ConsensusCodec(scenario.n, scenario.N)
         self._measurement = codec.MeasurementCodec(scenario.sensors[i - 1].m, i)
@@ -144,8 +172,9 @@ class SensorNode(Node):
             self.driver.release()
             self._after_measurement()
             if self.cfg.round_deadline > 0:
-                # Low rate: it only notices rounds that are overdue by a large margin.
-                period = max(0.05, self.cfg.round_deadline / 4)
+                # A tenth of the deadline: late by at most that (the monitor's grace for its
+                # evidence, round_deadline / 4, must cover it); cheap next to a round.
+                period = max(0.01, self.cfg.round_deadline / 10)
                 self._deadline_timer = self.create_timer(period, self.driver.check_deadline)
             return
         if self._wait.overdue(now):
@@ -251,6 +280,14 @@ class SensorNode(Node):
     def _send_round(self, step, rnd, pair):
         # pair is (U, V, c): the fusion coefficients travel with the information pair.
         self.pub_round.publish(self._consensus.encode_raw(step, rnd, self.sensor_id, *pair))
+        if self._kill_at == (step, rnd):
+            # Acknowledged first, so the neighbours have this round and miss the next one:
+            # a death in the middle of a step, at a known place.
+            common.flush(self.pub_round)
+            sys.stderr.write(f'{KILL_NOTE} after round {rnd} of step {step} at '
+                             f'{time.time():.6f}\n')
+            sys.stderr.flush()
+            os.kill(os.getpid(), signal.SIGKILL)
 
     def _send_estimate(self, step, x, P, counters):
         driver = self.driver
@@ -271,7 +308,7 @@ class SensorNode(Node):
                                      and step == driver.rejoined[1] + 1) else (0, 0)
         self.pub_estimate.publish(
             self._estimate.encode_raw(step, self.sensor_id, time.time(), x, P, counters,
-                                      driver.coefficients, rejoin, health))
+                                      driver.coefficients, rejoin, health, driver.missed))
         faults = self.driver.counters.faults()
         if faults != self._faults_logged:
             # Dropped input (stale, duplicate, foreign, malformed ...): logged, throttled.

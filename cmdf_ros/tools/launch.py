@@ -61,14 +61,16 @@ class _Interrupted(Exception):
 
 
 def _kill_spec(text):
-    """Parse I@K (sensor id, step) of --kill."""
-    sensor, sep, step = text.partition('@')
+    """Parse I@K or I@K:R (sensor id, step, round or None) of --kill."""
+    sensor, sep, when = text.partition('@')
+    step, colon, rnd = when.partition(':')
     try:
-        out = (int(sensor), int(step))
+        out = (int(sensor), int(step), int(rnd) if colon else None)
     except ValueError:
         out = None
-    if not sep or out is None or out[0] < 1 or out[1] < 1:
-        raise argparse.ArgumentTypeError(f'expected SENSOR@STEP such as 3@10, got {text!r}')
+    if not sep or out is None or out[0] < 1 or out[1] < 1 or (colon and out[2] < 0):
+        raise argparse.ArgumentTypeError(
+            f'expected SENSOR@STEP or SENSOR@STEP:ROUND such as 3@10 or 3@10:1, got {text!r}')
     return out
 
 
@@ -104,9 +106,12 @@ def build_parser():
                    help='ROS parameters YAML passed to every node (e.g. config/params/)')
     p.add_argument('--indices-subscribers', type=int_at_least(0), default=0,
                    help=argparse.SUPPRESS)
-    p.add_argument('--kill', type=_kill_spec, action='append', default=[], metavar='I@K',
+    p.add_argument('--kill', type=_kill_spec, action='append', default=[],
+                   metavar='I@K[:R]',
                    help='fault injection: SIGKILL sensor I when step K starts (the plant holds '
-                        'step K until the process is dead); repeatable')
+                        'step K until the process is dead), or with :R in the middle of step '
+                        'K, right after its round-R pair was acknowledged (the sensor kills '
+                        'itself there); repeatable')
     p.add_argument('--restart-after', type=float_at_least(0.0), default=None, metavar='T',
                    help='start every killed sensor again, with the same command line, T s '
                         'after its kill')
@@ -309,21 +314,29 @@ def stop_all(children, grace_int=GRACE_INT, grace_term=GRACE_TERM):
 
 class Faults:
     """
-    --kill I@K and --restart-after T.
+    --kill I@K, --kill I@K:R and --restart-after T.
 
-    The plant gets ``hold_steps`` K and pauses before publishing step K; the launcher sees
-    'holding before step K' in the plant's stderr, SIGKILLs sensor I, waits for it to be
+    I@K: the plant gets ``hold_steps`` K and pauses before publishing step K; the launcher
+    sees 'holding before step K' in the plant's stderr, SIGKILLs sensor I, waits for it to be
     reaped and creates <run dir>/resume_K: the sensor dies before step K's measurement exists.
-    A killed sensor is started again T s later (a new process, same argv).
+    I@K:R: sensor I gets ``kill_at`` 'K:R' and SIGKILLs itself right after its round-R pair of
+    step K was acknowledged (only the process itself knows when that is); the launcher
+    expects that death. A killed sensor is started again T s later (a new process, the same
+    argv without ``kill_at``). Each kill is reported with the wall-clock time it happened.
     """
 
     _HOLD = re.compile(rb'holding before step (\d+)')
+    _SELF = re.compile(r'after round (\d+) of step (\d+) at ([0-9.]+)')
 
     def __init__(self, args, run_dir, stream):
         """Plan the kills of `args`; fault events go to `stream`."""
         self.kills = {}
-        for sensor, step in getattr(args, 'kill', ()):
-            self.kills.setdefault(step, []).append(sensor)
+        self.self_kills = {}         # sensor id -> (step, round)
+        for sensor, step, rnd in getattr(args, 'kill', ()):
+            if rnd is None:
+                self.kills.setdefault(step, []).append(sensor)
+            else:
+                self.self_kills[sensor] = (step, rnd)
         self.restart_after = getattr(args, 'restart_after', None)
         self.run_dir = run_dir
         self.stream = stream
@@ -334,7 +347,10 @@ class Faults:
         self._started = time.monotonic()
 
     def argv(self, name, argv):
-        """Return the argv of child `name` (the plant gets the hold steps)."""
+        """Return the argv of child `name` (the plant gets the hold steps, sensors kill_at)."""
+        for sensor, (step, rnd) in self.self_kills.items():
+            if name == f'sensor_{sensor}':
+                return argv + ['-p', f"kill_at:='{step}:{rnd}'"]
         if name != 'plant' or not self.kills:
             return argv
         # Quoted: a bare 10 would be a YAML integer, and the parameter is a string.
@@ -351,8 +367,34 @@ class Faults:
                           f'(+{time.monotonic() - self._started:.2f} s)\n')
         self.stream.flush()
 
+    def expected_death(self, child):
+        """Tell whether `child` died by a kill_at of its own (not a failure)."""
+        return (child.poll() == -signal.SIGKILL and not getattr(child, 'restarted', False)
+                and any(child.name == f'sensor_{i}' for i in self.self_kills))
+
+    def _self_killed(self, children):
+        for c in children:
+            if getattr(c, 'killed', False) or not self.expected_death(c):
+                continue
+            c.killed = True
+            sensor = int(c.name.split('_')[1])
+            step, rnd = self.self_kills[sensor]
+            match = None
+            for line in c.tail(40):
+                match = self._SELF.search(line) or match
+            when = f' at {match.group(3)}' if match else ''
+            self._say(f'killed sensor {sensor} (SIGKILL, pid {c.proc.pid}) after round {rnd} '
+                      f'of step {step}{when}')
+            self.events.setdefault(sensor, []).append(f'killed@{step}:{rnd}')
+            if self.restart_after is not None:
+                argv = list(c.argv)
+                cut = argv.index(f"kill_at:='{step}:{rnd}'")
+                del argv[cut - 1:cut + 1]
+                self._restarts.append((time.monotonic() + self.restart_after, sensor, argv))
+
     def poll(self, children, env, run_dir):
         """Carry out the kills the plant waits for and the restarts that are due."""
+        self._self_killed(children)
         if self._plant is not None and self.kills:
             try:
                 with open(self._plant.err_path, 'rb') as f:
@@ -385,7 +427,7 @@ class Faults:
                 c.signal(signal.SIGKILL)
                 c.proc.wait()
                 self._say(f'killed sensor {sensor} (SIGKILL, pid {c.proc.pid}) before step '
-                          f'{step}')
+                          f'{step} at {time.time():.6f}')
                 if self.restart_after is not None:
                     self._restarts.append((time.monotonic() + self.restart_after, sensor,
                                            c.argv))
@@ -601,11 +643,18 @@ def _validate(args):
             if not os.path.isdir(folder):
                 raise CliError(f'{option}: no such directory: {folder}')
     steps = scenario.steps if args.steps is None else args.steps
-    for sensor, step in getattr(args, 'kill', ()):
+    L = scenario.L if args.L is None else args.L
+    kills = getattr(args, 'kill', ())
+    for sensor, step, rnd in kills:
         if sensor > scenario.N:
             raise CliError(f'--kill: sensor {sensor} is not in 1..{scenario.N}')
         if steps and step > steps:
             raise CliError(f'--kill: step {step} is after the last step {steps}')
+        if rnd is not None and rnd >= L:
+            raise CliError(f'--kill: round {rnd} is not in 0..{L - 1} (L = {L})')
+        if rnd is not None and sum(1 for k in kills if k[0] == sensor) > 1:
+            # The sensor kills itself at K:R; a second kill of it could not be placed.
+            raise CliError(f'--kill: sensor {sensor}@{step}:{rnd} must be its only kill')
     if getattr(args, 'kill', ()) and getattr(args, 'sensors_per_process', 1) > 1:
         raise CliError('--kill: needs one process per sensor (--sensors-per-process 1)')
     if getattr(args, 'restart_after', None) is not None and not getattr(args, 'kill', ()):
@@ -654,7 +703,8 @@ def run(args, scenario, steps, stream=None):
             done = tail.poll()
             faults.poll(children, env, run_dir)
             failed = [c for c in children
-                      if c.poll() not in (None, 0) and not getattr(c, 'killed', False)]
+                      if c.poll() not in (None, 0) and not getattr(c, 'killed', False)
+                      and not faults.expected_death(c)]
             if failed:
                 progress.close()
                 for c in failed:
