@@ -28,9 +28,11 @@ pytestmark = pytest.mark.network
 TIMEOUT = 120.0
 DEADLINE = 0.3
 SILENCE = 1.5
+FAULT_HOLD = 2.0
 PARAMS = ('/**:\n  ros__parameters:\n'
           f'    round_deadline: {DEADLINE}\n    silence_timeout: {SILENCE}\n'
-          '    estimate_deadline: 1.0\n    diagnostics_period: 0.5\n    rejoin_timeout: 3.0\n')
+          '    estimate_deadline: 1.0\n    diagnostics_period: 0.5\n    rejoin_timeout: 3.0\n'
+          f'    fault_hold: {FAULT_HOLD}\n')
 
 
 def _launch(tmp_path, name, steps, extra, echo_diagnostics=False):
@@ -188,20 +190,26 @@ def test_killed_sensor_survivors_go_on_and_the_monitor_follows_the_weights(tmp_p
     print(f'time to ERROR after the kill: {delay:.3f} s (round deadline {DEADLINE} s)')
 
 
-def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path):
+@pytest.mark.parametrize('steps, extra', [
+    (70, ['--restart-after', '1.0', '--mode', 'rate', '--rate', '10']),
+    # Lockstep runs as fast as the network: the restart (a new process: imports, discovery,
+    # start barrier) lands some hundred steps later, and the plant does not wait for it.
+    (1500, ['--restart-after', '0.5']),
+], ids=['rate', 'lockstep'])
+def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path, steps, extra):
     """
-    cv2d, --kill 2@8 --restart-after 1.0 (rate mode, 10 steps/s): sensor 2 rejoins.
+    cv2d, --kill 2@8 --restart-after T, in rate mode and in lockstep: sensor 2 rejoins.
 
-    Its first estimate names the neighbour it started from; within 3 steps of it every
-    sensor reports C = W^L again and no degraded counter moves any more; estimates and
-    indices equal the offline replay throughout, the restarted sensor's included.
+    Its first estimate names the neighbour it started from; within 3 steps of its first
+    estimate that the monitor gets in time every sensor reports C = W^L again and no degraded
+    counter moves any more; estimates and indices equal the offline replay throughout, the
+    restarted sensor's included.
     """
-    name, steps = 'cv2d', 70
+    name = 'cv2d'
     scenario = load_scenario(netutil.scenario_path(name))
     WL = np.linalg.matrix_power(scenario.W, scenario.L)
-    _, out, err, records, _ = _launch(tmp_path, name, steps,
-                                      ['--kill', '2@8', '--restart-after', '1.0',
-                                       '--mode', 'rate', '--rate', '10'])
+    _, out, err, records, diags = _launch(tmp_path, name, steps, ['--kill', '2@8'] + extra,
+                                          echo_diagnostics=True)
     assert 'restarted sensor 2' in err
     assert [r['k'] for r in records] == list(range(1, steps + 1))
     merged = _merge_late(records)
@@ -219,7 +227,11 @@ def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path):
             if key != '2' or r['k'] != 8:
                 assert set(r['estimates']) >= {'1', '3', '4', '5', '6'}
     _check_indices(records, _offline(scenario, merged))
-    bound = first + 3
+    # Its first estimates may come after the monitor handed their steps out (in lockstep the
+    # network runs on while it initialises, and it catches up from its buffers): count from
+    # the first one in time.
+    live = min(r['k'] for r in records if r['k'] > 8 and '2' in r['estimates'])
+    bound = live + 3
     for r in records[bound - 1:]:
         for key, e in r['estimates'].items():
             assert np.abs(np.array(e['coefficients']) - WL[int(key) - 1]).max() < 1e-12, (
@@ -228,7 +240,48 @@ def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path):
     final = records[-1]['estimates']
     for key in final:
         assert final[key]['counters']['degraded'] == at_bound[key]['counters']['degraded']
-    print(f'sensor 2 back at step {first}, from {rejoin}; full consensus by step {bound}')
+    # Its neighbours were degraded while it was away, and are not any more: no WARN for good.
+    assert at_bound['1']['counters']['degraded'] > 0
+    final_diag = {s['hardware_id']: s for s in diags[-1]['status']}
+    for key in ('sensor_1', 'sensor_3'):
+        assert not final_diag[key]['message'].startswith('degraded'), final_diag[key]
+    assert any(s['message'].startswith('degraded') for d in diags for s in d['status']
+               if s['hardware_id'] == 'sensor_1')
+    print(f'sensor 2 back at step {first}, from {rejoin}, in time from step {live}; '
+          f'full consensus by step {bound}')
+
+
+def test_sensor_killed_mid_step(tmp_path):
+    """
+    cv2d (L = 3), --kill 3@10:1: sensor 3 dies right after its round-1 pair of step 10.
+
+    Its neighbours 2 and 4 mixed its rounds 0 and 1 of step 10 (their C rows still weigh
+    sensor 3 there) and went on without it for round 2; from step 11 nobody uses it. Estimates
+    and indices equal the offline replay from the reported coefficients; sensor 3 is ERROR
+    within two round deadlines of its death, and the run finishes in lockstep.
+    """
+    name, steps = 'cv2d', 30
+    scenario = load_scenario(netutil.scenario_path(name))
+    _, out, err, records, diags = _launch(tmp_path, name, steps, ['--kill', '3@10:1'],
+                                          echo_diagnostics=True)
+    assert 'killed sensor 3' in err and 'after round 1 of step 10' in err, err
+    assert [r['k'] for r in records] == list(range(1, steps + 1))
+    for r in records:
+        present = sorted(int(key) for key in r['estimates'])
+        assert present == ([1, 2, 3, 4, 5, 6] if r['k'] < 10 else [1, 2, 4, 5, 6]), r['k']
+        for key, e in r['estimates'].items():
+            assert np.all(np.isfinite(e['x'])) and np.all(np.isfinite(e['sigma_f']))
+            if r['k'] > 10:
+                assert e['coefficients'][2] == 0.0, (r['k'], key)
+    at10 = records[9]['estimates']
+    for key in ('2', '4'):
+        assert at10[key]['coefficients'][2] > 0.0, at10[key]['coefficients']
+    _check_indices(records, _offline(scenario, records))
+    delay = _time_to_error(err, diags, 3)
+    assert delay < 2 * DEADLINE, delay
+    status = {row['id']: row['status'] for row in json.loads(out)['sensors']}
+    assert status[3].startswith('ERROR') and 'killed@10:1' in status[3], status[3]
+    print(f'time to ERROR after a mid-step kill: {delay:.3f} s (round deadline {DEADLINE} s)')
 
 
 def test_undetectable_model_is_reported_not_nan(tmp_path):

@@ -68,6 +68,9 @@ class MonitorParams:
              'a step that misses only sensors its neighbours went without is handed out '
              'round_deadline / 4 after that is known, the dead sensor ERROR.',
         common.at_least(0.0))
+    fault_hold: float = param(
+        10.0, 'Seconds a sensor stays WARN (degraded) after its fault counters last moved; '
+              '0 = for the rest of the run.', common.at_least(0.0))
     diagnostics_period: float = param(1.0, 'Seconds between two /diagnostics messages.',
                                       common.at_least(0.01))
     indices_subscribers: int = param(
@@ -117,6 +120,7 @@ class MonitorNode(Node):
         self.assembler = StepAssembler(self.ids, left_out=_left_out)
         self._levels = dict.fromkeys(self.ids, -1)      # as last published on /diagnostics
         self._last = dict.fromkeys(self.ids, 0)         # last step whose indices it has
+        self._fault_moved = dict.fromkeys(self.ids, 0.0)   # when its fault counters moved
         self.stats = ErrorStats(N, n)
         self.rates = {i: RateMeter() for i in self.ids}
         self.latest = {i: {} for i in self.ids}     # what /diagnostics reports per sensor
@@ -212,6 +216,9 @@ class MonitorNode(Node):
             self.rates[i].tick(now)
             self.last_seen[i] = now
             self.silent[i] = ''
+            faults = _faults(est.counters)
+            if faults != _faults(self.latest[i].get('counters', {})):
+                self._fault_moved[i] = now
             self.latest[i]['counters'] = est.counters
             status = self.assembler.add_estimate(est.step, i, est, now)
             if status == 'stale':
@@ -248,7 +255,7 @@ class MonitorNode(Node):
         # out when it is overdue, and the dead sensor is not waited for after that.
         timeout = self.cfg.silence_timeout if self.cfg.silence_timeout > 0 else timeout
         for k, truth, ests in self.assembler.pop_ready(now, timeout, self.grace):
-            self._step(k, truth, ests)
+            self._step(k, truth, ests, now)
             if self.steps and k >= self.steps:
                 self._finish()
                 return
@@ -335,7 +342,7 @@ class MonitorNode(Node):
                                + (f'sensor {source}' if source else 'x0, P0')
                                + f'; indices carried over steps {since + 1}..{k - 1}')
 
-    def _step(self, k, truth, ests):
+    def _step(self, k, truth, ests, now):
         self._caught = {}
         for i in ests:
             if i in self._late:
@@ -418,7 +425,7 @@ class MonitorNode(Node):
                                                     latest.get('max_sigma_f_rel_err', 0.0))
             level, _ = verdict(self.silent[i], latest.get('sigma_f_rel_err'),
                                self.cfg.sigma_f_rtol, latest['overconfident'],
-                               _faults(latest.get('counters', {})), health=self.health[i])
+                               self._recent_faults(i, now), health=self.health[i])
             worse = worse or level > self._levels[i]
             stats = {'sigma_f_rel_err': rel_err[a], 'sq_err': sq[a], 'mse': mse[a],
                      'nees': nees[a], 'nees_t': nees_t[a], 'level': level}
@@ -454,6 +461,13 @@ class MonitorNode(Node):
 
     # Diagnostics ----------------------------------------------------------------------------
 
+    def _recent_faults(self, i, now):
+        """Return sensor i's non-zero fault counters if they moved within fault_hold s."""
+        hold = self.cfg.fault_hold
+        if hold and now - self._fault_moved[i] > hold:
+            return {}
+        return _faults(self.latest[i].get('counters', {}))
+
     def _publish_diagnostics(self):
         now = time.monotonic()
         out = DiagnosticArray()
@@ -461,7 +475,7 @@ class MonitorNode(Node):
         for i in self.ids:
             latest = self.latest[i]
             counters = latest.get('counters', dict.fromkeys(COUNTER_NAMES, 0))
-            faults = _faults(counters)
+            faults = self._recent_faults(i, now)
             if 'sigma' in latest:
                 relation = indices.relation(latest['sigma'], latest['sigma_f'],
                                             latest['sigma_t'])
