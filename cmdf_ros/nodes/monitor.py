@@ -440,7 +440,8 @@ class MonitorNode(Node):
                                                 'stamp': est.stamp, 'counters': est.counters,
                                                 'coefficients': est.coefficients.tolist(),
                                                 'rejoin': list(est.rejoin),
-                                                'health': est.health}
+                                                'health': est.health,
+                                                'missed': est.missed.tolist()}
                 record['indices'][key] = {'sigma': sigma[a].tolist(),
                                           'sigma_f': sigma_f[a].tolist(),
                                           'sigma_t': sigma_t[a].tolist()}
