@@ -264,7 +264,9 @@ class ConsensusDriver:
             slot = self._pending.get(key, {})
             if not self._expected.issubset(slot):
                 return
-            del self._pending[key]
+            # pop, not del: with nobody awaited (a leaf whose only neighbour is dead or late)
+            # the round runs at once, and nothing of it may have been buffered.
+            self._pending.pop(key, None)
             if not self._mix(key, slot):
                 return
 
@@ -393,15 +395,23 @@ class ReadyFlags:
 
 
 class StepCollector:
-    """Which senders have reported which steps (the plant's lockstep)."""
+    """
+    Which senders have reported which steps (the plant's lockstep).
+
+    `add` takes the ids the sender says it went without (``estimate.missed``); `settle` marks
+    absent, and so completes, a step whose missing senders have all been gone without by
+    senders that reported, for ``grace`` seconds (the evidence rule of `StepAssembler`).
+    """
 
     def __init__(self, ids):
         """Expect every id in `ids` at every step."""
         self.ids = frozenset(int(i) for i in ids)
         self._seen = {}
+        self._without = {}        # step -> ids some reporter went without
+        self._evidence = {}       # step -> when its missing ids were all gone without
         self.absent = set()       # ids not waited for (silent past the estimate deadline)
 
-    def add(self, step, sender):
+    def add(self, step, sender, went_without=()):
         """Record `sender` at `step`; return True exactly when this completes the step."""
         if sender not in self.ids:
             return False
@@ -411,7 +421,25 @@ class StepCollector:
         if sender in got:
             return False
         got.add(sender)
+        if went_without:
+            self._without.setdefault(step, set()).update(went_without)
         return self.complete(step)
+
+    def settle(self, step, now, grace):
+        """
+        Mark absent the senders missing from `step` once the evidence has held for `grace` s.
+
+        Returns the ids marked absent (empty when there is no evidence yet, or not for long
+        enough, or nobody is missing).
+        """
+        missing = self.ids - self.absent - self._seen.get(step, set())
+        if not missing or not missing <= self._without.get(step, set()):
+            self._evidence.pop(step, None)
+            return set()
+        if now - self._evidence.setdefault(step, now) < grace:
+            return set()
+        self.mark_absent(missing)
+        return missing
 
     def mark_absent(self, ids):
         """Stop waiting for `ids` until they report again; return True if `ids` was not empty."""
@@ -429,8 +457,9 @@ class StepCollector:
 
     def forget_through(self, step):
         """Drop the records of every step <= `step`."""
-        for k in [k for k in self._seen if k <= step]:
-            del self._seen[k]
+        for table in (self._seen, self._without, self._evidence):
+            for k in [k for k in table if k <= step]:
+                del table[k]
 
 
 class StepAssembler:

@@ -463,3 +463,43 @@ def test_step_assembler_settles_a_step_on_the_neighbours_evidence():
     c.add_estimate(1, 2, ('e12', ()), now=0.08)           # late, not dead
     out = c.pop_ready(now=0.08, timeout=5.0, grace=0.1)
     assert len(out[0][2]) == 3 and c.absent == {}
+
+
+def test_step_collector_settles_on_evidence_after_the_grace():
+    """The plant goes on without 3 once 2 went without it for the grace; a late 3 is back."""
+    c = bk.StepCollector([1, 2, 3])
+    c.add(1, 1)
+    c.add(1, 2, went_without=[3])
+    assert c.settle(1, now=0.0, grace=0.1) == set() and not c.complete(1)
+    assert c.settle(1, now=0.1, grace=0.1) == {3} and c.complete(1)
+    c.forget_through(1)
+    c.add(2, 1, went_without=[2])             # about someone who is here: no evidence for 3
+    c.add(2, 2)
+    assert c.complete(2) and c.settle(2, now=0.0, grace=0.0) == set()
+    c.add(3, 3)                               # 3 is back: waited for again
+    c.add(3, 1)
+    assert c.settle(3, now=5.0, grace=0.0) == set() and not c.complete(3)
+
+
+def test_a_leaf_whose_only_neighbour_is_gone_runs_its_rounds_alone():
+    """Nobody left to wait for (and nothing buffered): the rounds run at once, no crash."""
+    s = _scenario('example1', 3)
+    sent, estimates = [], []
+    now = [0.0]
+    d = bk.ConsensusDriver(SensorFilter(s, 1), 3,
+                           lambda step, rnd, pair: sent.append((step, rnd)),
+                           lambda step, x, P, c: estimates.append(step),
+                           deadline=1.0, clock=lambda: now[0])
+    assert d.neighbours == (2,)
+    d.on_measurement(1, np.array([0.5]))
+    d.on_round(1, 0, 2, _pair())
+    now[0] = 2.0
+    assert d.check_deadline()                 # 2 sent round 0, then went quiet
+    assert estimates == [1] and sent == [(1, 0), (1, 1), (1, 2)]
+    assert d.missed.tolist() == [0.0, 2.0, 0.0]
+    d.on_measurement(2, np.array([0.4]))
+    now[0] = 4.0
+    assert d.check_deadline() and d.absent == {2: None}
+    assert estimates == [1, 2]
+    d.on_measurement(3, np.array([0.3]))      # 2 absent: step 3 runs through at once
+    assert estimates == [1, 2, 3] and d.missed.tolist() == [0.0, 3.0, 0.0]

@@ -9,6 +9,7 @@ phi_terms_from_coefficients), so a fault changes the weights but never the bookk
 """
 
 import json
+import pathlib
 import re
 import sys
 
@@ -28,7 +29,7 @@ pytestmark = pytest.mark.network
 TIMEOUT = 120.0
 DEADLINE = 0.3
 SILENCE = 1.5
-FAULT_HOLD = 2.0
+FAULT_HOLD = 1.0
 PARAMS = ('/**:\n  ros__parameters:\n'
           f'    round_deadline: {DEADLINE}\n    silence_timeout: {SILENCE}\n'
           '    estimate_deadline: 1.0\n    diagnostics_period: 0.5\n    rejoin_timeout: 3.0\n'
@@ -136,6 +137,13 @@ def _stamp(d):
     return st['sec'] + 1e-9 * st['nanosec']
 
 
+def _run_dir(err):
+    """Return the run directory cmdf-launch names on its first line (children's output)."""
+    match = re.search(r'logs in (\S+)', err)
+    assert match, err
+    return pathlib.Path(match.group(1))
+
+
 def _time_to_error(err, diags, sensor):
     """Return seconds from the kill (cmdf-launch's wall-clock report) to the first ERROR."""
     match = re.search(rf'killed sensor {sensor} \(SIGKILL.* at ([0-9.]+)\)?', err)
@@ -161,6 +169,10 @@ def test_killed_sensor_survivors_go_on_and_the_monitor_follows_the_weights(tmp_p
     _, out, err, records, diags = _launch(tmp_path, name, steps, ['--kill', '3@10'],
                                           echo_diagnostics=True)
     assert 'killed sensor 3' in err
+    # The lockstep plant went on on the survivors' evidence, not after estimate_deadline.
+    plant_log = _run_dir(err) / 'plant.stderr'
+    assert 'step 10: sensor(s) [3] missing, and their neighbours went on' in (
+        plant_log.read_text()), plant_log.read_text()[-2000:]
     assert [r['k'] for r in records] == list(range(1, steps + 1))
     for r in records:
         present = sorted(int(key) for key in r['estimates'])
@@ -191,7 +203,7 @@ def test_killed_sensor_survivors_go_on_and_the_monitor_follows_the_weights(tmp_p
 
 
 @pytest.mark.parametrize('steps, extra', [
-    (70, ['--restart-after', '1.0', '--mode', 'rate', '--rate', '10']),
+    (100, ['--restart-after', '1.0', '--mode', 'rate', '--rate', '10']),
     # Lockstep runs as fast as the network: the restart (a new process: imports, discovery,
     # start barrier) lands some hundred steps later, and the plant does not wait for it.
     (1500, ['--restart-after', '0.5']),

@@ -56,6 +56,11 @@ class PlantParams:
         10.0, 'Lockstep: seconds after publishing a step before the sensors that have not '
               'reported it are marked absent (not waited for until they publish again); '
               '0 = never.', common.at_least(0.0))
+    round_deadline: float = param(
+        5.0, "Lockstep: the sensors' round deadline (the same parameter, so one params file "
+             'sets both): a step whose missing estimates are of sensors that the others went '
+             'without goes on round_deadline / 4 after that is known; 0 = only '
+             'estimate_deadline.', common.at_least(0.0))
     hold_steps: str = param(
         '', "Fault injection: comma-separated steps k before which the plant pauses until "
             "the file <hold_dir>/resume_<k> exists (at most 30 s), e.g. '10,20'.")
@@ -123,6 +128,8 @@ class PlantNode(Node):
         self._wait = common.start_wait(cfg.ready_timeout)
         self._barrier_timer = self.create_timer(common.BARRIER_PERIOD, self._check_barrier)
         self._step_timer = None
+        self._settle_timer = None
+        self.grace = None
         self._next = None
         self._last_publish = None
         self.started = None
@@ -148,6 +155,10 @@ class PlantNode(Node):
             self.get_logger().info(f'network ready after {now - self._wait.began:.2f} s')
             self.started = now
             if self.lockstep:
+                if self.cfg.round_deadline > 0:
+                    self.grace = self.cfg.round_deadline / 4
+                    self._settle_timer = self.create_timer(max(0.01, self.grace / 2),
+                                                           self._check_settle)
                 if self.cfg.step_timeout > 0 or self.cfg.estimate_deadline > 0:
                     periods = [t / 4 for t in (self.cfg.step_timeout,
                                                self.cfg.estimate_deadline) if t > 0]
@@ -227,16 +238,30 @@ class PlantNode(Node):
     def _estimate_callback(self, i):
         def callback(msg):
             try:
-                step, _ = self._estimate.decode_header(msg, i)
+                est = self._estimate.decode(msg, i)
             except codec.CodecError as err:
                 self.get_logger().warning(str(err), throttle_duration_sec=5.0)
                 return
+            step = est.step
             was_absent = i in self.collector.absent
             if was_absent:
                 self.get_logger().info(f'sensor {i} reports again (step {step})')
-            if self.collector.add(step, i) and step == self.k:
+            went_without = (np.flatnonzero(est.missed) + 1).tolist()
+            if self.collector.add(step, i, went_without) and step == self.k:
                 self._step_complete()
         return callback
+
+    def _check_settle(self):
+        # The survivors' round deadlines have already shown who is dead: do not wait for
+        # estimate_deadline as well.
+        if self._last_publish is None or self.done.done() or self._held is not None:
+            return
+        gone = self.collector.settle(self.k, time.monotonic(), self.grace)
+        if gone:
+            self.get_logger().warning(
+                f'step {self.k}: sensor(s) {sorted(gone)} missing, and their neighbours went '
+                'on without them; not waiting for them until they publish again')
+            self._step_complete()
 
     def _step_complete(self):
         self.collector.forget_through(self.k)
