@@ -11,6 +11,7 @@ phi_terms_from_coefficients), so a fault changes the weights but never the bookk
 import json
 import pathlib
 import re
+import subprocess
 import sys
 
 from cmdf_ros.core.cmdf import correct
@@ -41,21 +42,30 @@ def _launch(tmp_path, name, steps, extra, echo_diagnostics=False):
     params = tmp_path / 'faults.yaml'
     params.write_text(PARAMS)
     record = tmp_path / 'rec.jsonl'
+    diag_path = tmp_path / 'diagnostics.yaml'
     echo = None
     with netutil.domain() as dom:
         env = netutil.ros_env(dom, tmp_path / 'log')
         try:
             if echo_diagnostics:
-                echo = netutil.start([sys.executable, '-m', 'cmdf_ros.tools.echo',
-                                      '/diagnostics', '--domain-id', str(dom), '--timeout',
-                                      str(TIMEOUT)], env)
+                # To a file, not a pipe: nobody reads a pipe while the run goes on, and a
+                # full one would stall the echo and lose the last diagnostics.
+                with open(diag_path, 'w') as diag_file:
+                    echo = subprocess.Popen(
+                        [sys.executable, '-m', 'cmdf_ros.tools.echo', '/diagnostics',
+                         '--domain-id', str(dom), '--timeout', str(TIMEOUT)],
+                        env=env, stdout=diag_file, stderr=subprocess.DEVNULL)
             argv = netutil.launch_argv(name, steps, record, dom, timeout=TIMEOUT,
                                        extra=['--params-file', str(params)] + list(extra))
             rc, out, err = netutil.finish(netutil.start(argv, env), TIMEOUT + 30)
         finally:
             if echo is not None:
                 netutil.stop(echo)
-        diags = netutil.yaml_docs(netutil.finish(echo, 10)[1]) if echo is not None else []
+        diags = netutil.yaml_docs(diag_path.read_text()) if echo is not None else []
+    if diags:
+        # The last status is the monitor's final one, of the last step.
+        last = diags[-1]['status'][0]['values']
+        assert str(last['step']) == str(steps), last
     assert rc == 0, f'cmdf-launch failed ({rc}):\n{out}\n{err}'
     return rc, out, err, netutil.read_record(record), diags
 
