@@ -137,7 +137,13 @@ class ConsensusDriver:
     @property
     def collecting(self):
         """Return the (step, round) whose messages are awaited next."""
-        return (self.step, self.rnd) if self.busy else (self.finished + 1, 0)
+        if self.busy:
+            return (self.step, self.rnd)
+        if self.joining is not None:
+            # Rejoining at measurement step k0: it continues at some step >= k0, so the
+            # neighbours' traffic from k0 on is buffered (not 'foreign' far beyond step 1).
+            return (self.joining, 0)
+        return (self.finished + 1, 0)
 
     def buffered(self):
         """Return the number of buffered consensus messages."""

@@ -190,3 +190,17 @@ def test_sensor_group_rejects_bad_ids(tmp_path, ids, problem):
         res, _ = _run_one(argv, netutil.ros_env(dom, tmp_path / 'log'))
     _check_one_line(res, 'sensor_group', problem)
     assert res.returncode == 2
+
+
+def test_a_node_that_is_done_exits_even_if_shutdown_hangs():
+    """The exit watchdog: done, then stuck (here: sleeping) -> exits with its status anyway."""
+    code = ('import time, types\n'
+            'from cmdf_ros.nodes import common\n'
+            'common.EXIT_GRACE = 0.2\n'
+            "common._exit_watchdog('sensor', types.SimpleNamespace(exit_code=3))\n"
+            'time.sleep(30)\n')
+    began = time.monotonic()
+    res = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=20, cwd=netutil.REPO)
+    assert res.returncode == 3 and time.monotonic() - began < 15
+    assert 'sensor: warning: shutdown did not finish within 0.2 s' in res.stderr

@@ -372,7 +372,9 @@ def test_rejoin_starts_from_a_neighbour_estimate():
     d = bk.ConsensusDriver(SensorFilter(s, 2), 1, lambda *a: None,
                            lambda step, x, P, c: got.append(step), rejoin=True, hold=True)
     d.on_measurement(7, np.array([0.5]))
-    assert d.joining == 7
+    assert d.joining == 7 and d.collecting == (7, 0)
+    d.on_round(70, 0, 1, _pair())             # beyond step 1 + 64, not beyond step 7 + 64
+    assert d.counters['foreign'] == 0 and d.buffered() == 1
     assert not d.on_neighbour_estimate(6, 1, np.zeros(1), np.eye(1))   # held: not yet
     d.release()
     assert not d.on_neighbour_estimate(5, 1, np.zeros(1), np.eye(1))   # too old

@@ -10,7 +10,9 @@ scenario or parameter into one line on stderr and exit status 2.
 from dataclasses import dataclass
 from dataclasses import field
 from dataclasses import fields
+import os
 import sys
+import threading
 import time
 
 from rcl_interfaces.msg import ParameterDescriptor
@@ -170,6 +172,28 @@ def _one_line(err):
     return text.splitlines()[0]
 
 
+EXIT_GRACE = 10.0
+"""Seconds a node that has finished its work may take to shut down before it just exits."""
+
+
+def _exit_watchdog(prog, node):
+    """
+    Make sure a node that is done exits, even if shutting down hangs.
+
+    Seen once in a full test run: a sensor logged 'done after step 300' and its
+    process never ended (somewhere in the executor or the DDS teardown), which held up
+    cmdf-launch until its timeout. Nothing is left to do at that point but to exit.
+    """
+    def watch():
+        time.sleep(EXIT_GRACE)
+        sys.stderr.write(f'{prog}: warning: shutdown did not finish within {EXIT_GRACE:g} s '
+                         'after the work was done; exiting\n')
+        sys.stderr.flush()
+        os._exit(node.exit_code)
+
+    threading.Thread(target=watch, name='exit-watchdog', daemon=True).start()
+
+
 def run(node_class, prog, args=None):
     """
     Run one node until it is done, Ctrl-C or shutdown; return the exit status.
@@ -186,6 +210,7 @@ def run(node_class, prog, args=None):
     node = None
     try:
         node = node_class()
+        node.done.add_done_callback(lambda _: _exit_watchdog(prog, node))
         executor = make_executor()
         executor.add_node(node)
         # In rclpy 7.1 EventsExecutor.spin_until_future_complete without a timeout never runs
