@@ -400,6 +400,34 @@ class ReadyFlags:
                       for role, i in self._expected - self._seen)
 
 
+class _Evidence:
+    """
+    Since when each step's missing senders have all been gone without (the evidence rule).
+
+    Shared by the plant's `StepCollector` and the monitor's `StepAssembler`: the evidence
+    must hold for ``grace`` seconds before the missing senders count as down.
+    """
+
+    def __init__(self):
+        """No step has evidence yet."""
+        self._since = {}
+
+    def __contains__(self, step):
+        """Tell whether `step` has evidence that has not yet been acted on."""
+        return step in self._since
+
+    def held(self, step, accounted, now, grace):
+        """Note whether every missing sender of `step` is `accounted` for; True after grace."""
+        if not accounted:
+            self._since.pop(step, None)
+            return False
+        return now - self._since.setdefault(step, now) >= grace
+
+    def forget(self, step):
+        """Drop `step`'s evidence."""
+        self._since.pop(step, None)
+
+
 class StepCollector:
     """
     Which senders have reported which steps (the plant's lockstep).
@@ -414,7 +442,7 @@ class StepCollector:
         self.ids = frozenset(int(i) for i in ids)
         self._seen = {}
         self._without = {}        # step -> ids some reporter went without
-        self._evidence = {}       # step -> when its missing ids were all gone without
+        self._evidence = _Evidence()
         self.absent = set()       # ids not waited for (silent past the estimate deadline)
 
     def add(self, step, sender, went_without=()):
@@ -439,10 +467,8 @@ class StepCollector:
         enough, or nobody is missing).
         """
         missing = self.ids - self.absent - self._seen.get(step, set())
-        if not missing or not missing <= self._without.get(step, set()):
-            self._evidence.pop(step, None)
-            return set()
-        if now - self._evidence.setdefault(step, now) < grace:
+        accounted = bool(missing) and missing <= self._without.get(step, set())
+        if not self._evidence.held(step, accounted, now, grace):
             return set()
         self.mark_absent(missing)
         return missing
@@ -463,9 +489,10 @@ class StepCollector:
 
     def forget_through(self, step):
         """Drop the records of every step <= `step`."""
-        for table in (self._seen, self._without, self._evidence):
+        for table in (self._seen, self._without):
             for k in [k for k in table if k <= step]:
                 del table[k]
+                self._evidence.forget(k)
 
 
 class StepAssembler:
@@ -488,7 +515,7 @@ class StepAssembler:
         """Expect estimates from every id in `ids`; `left_out` maps an estimate to ids."""
         self.ids = tuple(sorted(int(i) for i in ids))
         self._left_out = left_out
-        self._evidence = {}       # step -> when its missing sensors were all accounted for
+        self._evidence = _Evidence()
         self.next_step = 1
         self._truth = {}
         self._estimates = {}
@@ -533,12 +560,7 @@ class StepAssembler:
         if self._left_out is None or k not in self._truth or not ests or now is None:
             return False
         missing = {i for i in self._expected(k) if i not in ests}
-        for est in ests.values():
-            missing.difference_update(self._left_out(est))
-        if missing:
-            self._evidence.pop(k, None)
-            return False
-        return now - self._evidence.setdefault(k, now) >= grace
+        return self._evidence.held(k, not missing - self.went_without(ests), now, grace)
 
     def settling(self):
         """Tell whether the next step waits only for the grace of its evidence to pass."""
@@ -582,7 +604,7 @@ class StepAssembler:
                         self.absent[i] = None
             out.append((k, self._truth.pop(k, None), self._estimates.pop(k, {})))
             self._first.pop(k, None)
-            self._evidence.pop(k, None)
+            self._evidence.forget(k)
             self.next_step += 1
             for i in [i for i, back in self.absent.items()
                       if back is not None and back < self.next_step]:

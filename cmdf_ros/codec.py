@@ -487,6 +487,22 @@ class Estimate(NamedTuple):
     health: int = 0
     missed: np.ndarray = None
 
+    def went_without(self):
+        """Return the ids of the in-neighbours its sender mixed without at some round."""
+        return _went_without(self.missed)
+
+
+def _went_without(missed):
+    return [] if missed is None else (np.flatnonzero(missed) + 1).tolist()
+
+
+def _missed(data, sender):
+    """Return the ``missed`` segment (the last N values), checked to be counts."""
+    if not (np.all(data >= 0) and np.array_equal(data, np.floor(data))):
+        raise CodecError('estimate', 'missed', 'not all counts (integers >= 0): '
+                         f'{data.tolist()}', sender)
+    return data
+
 
 class EstimateCodec(_Codec):
     """
@@ -524,6 +540,13 @@ class EstimateCodec(_Codec):
         sender = _sender(data, 1, 'estimate', expect_sender, self.max_sender)
         return _integer(data[0], 'estimate', 'step', sender, 1), sender
 
+    def decode_liveness(self, msg, expect_sender=None):
+        """Return (step, sender, went_without): the header and ``missed`` only (the plant)."""
+        data = self._wire.data(msg, expect_sender)
+        sender = _sender(data, 1, 'estimate', expect_sender, self.max_sender)
+        step = _integer(data[0], 'estimate', 'step', sender, 1)
+        return step, sender, _went_without(_missed(data[-self.max_sender:], sender))
+
     def _parse(self, data, expect_sender):
         sender = _sender(data, 1, 'estimate', expect_sender, self.max_sender)
         step = _integer(data[0], 'estimate', 'step', sender, 1)
@@ -537,10 +560,7 @@ class EstimateCodec(_Codec):
         source = _integer(data[c1], 'estimate', 'rejoin', sender, 0, self.max_sender)
         since = _integer(data[c1 + 1], 'estimate', 'rejoin', sender, 0)
         health = _integer(data[c1 + 2], 'estimate', 'health', sender, 0)
-        missed = data[c1 + 3:]
-        if not (np.all(missed >= 0) and np.array_equal(missed, np.floor(missed))):
-            raise CodecError('estimate', 'missed', 'not all counts (integers >= 0): '
-                             f'{missed.tolist()}', sender)
+        missed = _missed(data[c1 + 3:], sender)
         return Estimate(step, sender, float(data[2]), x.copy(), sf.copy(),
                         {c: int(v) for c, v in zip(COUNTER_NAMES, counts)},
                         data[c0:c1].copy(), (source, since), health, missed.copy())

@@ -95,10 +95,12 @@ def test_estimate_round_trip_with_counters():
     got = e.decode(raw, 4)
     assert np.array_equal(got.coefficients, coeffs) and got.rejoin == (2, 6)
     assert got.health == 8 and got.missed.tolist() == [0, 0, 2, 0, 1]
+    assert got.went_without() == [3, 5] and e.decode_liveness(raw, 4) == (7, 4, [3, 5])
     bad = e.encode_raw(7, 4, 1.0, np.arange(3.0), P, counters, coeffs, (2, 6), 8,
                        [0, 0, 0.5, 0, 1])
-    with pytest.raises(codec.CodecError, match=r'^estimate\.missed from sender 4: not all'):
-        e.decode(bad, 4)
+    for decode in (e.decode, e.decode_liveness):
+        with pytest.raises(codec.CodecError, match=r'^estimate\.missed from sender 4: not all'):
+            decode(bad, 4)
 
 
 def test_indices_round_trip_allows_nan_stats():

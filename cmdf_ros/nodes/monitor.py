@@ -117,7 +117,7 @@ class MonitorNode(Node):
         self._history[0] = self.state
         # The sensors' round deadlines settle a step missing a dead sensor (its neighbours
         # went on without it), long before the monitor's own silence_timeout would.
-        self.assembler = StepAssembler(self.ids, left_out=_left_out)
+        self.assembler = StepAssembler(self.ids, left_out=codec.Estimate.went_without)
         self._levels = dict.fromkeys(self.ids, -1)      # as last published on /diagnostics
         self._last = dict.fromkeys(self.ids, 0)         # last step whose indices it has
         self._fault_moved = dict.fromkeys(self.ids, 0.0)   # when its fault counters moved
@@ -347,7 +347,8 @@ class MonitorNode(Node):
         for i in ests:
             if i in self._late:
                 self._catch_up(k, i)
-        dropped_by = self.assembler.went_without(ests)
+        # Only needed to say why a sensor is missing; nobody is, in normal operation.
+        dropped_by = self.assembler.went_without(ests) if len(ests) < self.N else set()
         self._rejoins(k, ests)
         old = self.state
         res = indices.index_step(self.scenario, self._terms(ests), old['sigma'],
@@ -528,11 +529,6 @@ class MonitorNode(Node):
             self._record.close()
             self._record = None
         return super().destroy_node()
-
-
-def _left_out(est):
-    """Return the ids an estimate's sender mixed without at some round of its step."""
-    return () if est.missed is None else (np.flatnonzero(est.missed) + 1).tolist()
 
 
 def _faults(counters):

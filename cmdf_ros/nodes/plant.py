@@ -238,15 +238,15 @@ class PlantNode(Node):
     def _estimate_callback(self, i):
         def callback(msg):
             try:
-                est = self._estimate.decode(msg, i)
+                # Not the whole estimate: lockstep waits on this, and only the step and
+                # who the sender went without matter here.
+                step, _, went_without = self._estimate.decode_liveness(msg, i)
             except codec.CodecError as err:
                 self.get_logger().warning(str(err), throttle_duration_sec=5.0)
                 return
-            step = est.step
             was_absent = i in self.collector.absent
             if was_absent:
                 self.get_logger().info(f'sensor {i} reports again (step {step})')
-            went_without = (np.flatnonzero(est.missed) + 1).tolist()
             if self.collector.add(step, i, went_without) and step == self.k:
                 self._step_complete()
         return callback
