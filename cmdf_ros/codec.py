@@ -37,12 +37,12 @@ ready          header: 2                                                 role, s
 - ``estimate.coefficients`` is c_i^(L): U^(L)_i = sum_j c_j U^(0)_j (all zeros: unknown).
 - ``estimate.rejoin`` is (source, s) on the first estimate after a rejoin: the sensor started
   from in-neighbour source's posterior of step s (source 0: from x0, P0); (0, 0) otherwise.
-- ``estimate.health`` is a bit mask of `cmdf_ros.bookkeeping.HEALTH_BITS` (0 = healthy).
+- ``estimate.health`` is a bit mask of `HEALTH_BITS` (0 = healthy).
 - ``estimate.missed`` counts, per sensor id - 1, the rounds of this step in which that
   in-neighbour's pair did not come in time (or it was absent) and the sender's own pair stood
   in for it; the monitor takes it as evidence that the neighbour is down.
 - ``estimate.counters`` are the sensor's protocol counters, in the order of
-  `cmdf_ros.bookkeeping.COUNTER_NAMES` (C values).
+  `COUNTER_NAMES` (C values).
 - ``indices.stats`` are, in the order of `STATS_NAMES` (S values): the relative Frobenius
   error of the reported Sigma^f against the analytic one, the squared error |x - x_hat|^2 of
   this step, the running mean squared error, the running mean NEES against the reported
@@ -68,12 +68,42 @@ import struct
 from typing import NamedTuple
 
 import numpy as np
-from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 from std_msgs.msg import MultiArrayDimension
 from std_msgs.msg import MultiArrayLayout
 
-from .bookkeeping import COUNTER_NAMES
+COUNTER_NAMES = ('rounds', 'dropped', 'duplicate', 'stale', 'future', 'mixed', 'foreign',
+                 'malformed', 'degraded')
+"""
+Per-sensor protocol counters, in the order of the ``counters`` segment of an estimate.
+
+rounds: consensus rounds mixed. dropped: in-neighbour messages (or measurements) that never
+came, replaced at the round deadline. duplicate: a second message for the same (step, round,
+sender). stale: a message for a round (or a measurement for a step) already done. future:
+messages that came early for a later round or step and were buffered (normal, not a fault).
+mixed: a round whose buffered pairs carried another (step, round) than the one being mixed
+(refused; impossible unless the buffering is broken). foreign: a sender that is not an
+in-neighbour, a round >= L, or a step implausibly far ahead. malformed: messages that failed
+to decode. degraded: rounds completed at the deadline without every in-neighbour.
+"""
+
+FAULT_COUNTERS = tuple(c for c in COUNTER_NAMES if c not in ('rounds', 'future'))
+"""The counters that stay zero in normal operation."""
+
+OK, WARN, ERROR = 0, 1, 2
+"""Diagnostic levels, as in diagnostic_msgs/DiagnosticStatus (and ``indices.stats.level``)."""
+
+LEVEL_NAMES = ('OK', 'WARN', 'ERROR')
+"""The names of the levels OK, WARN, ERROR, by level."""
+
+HEALTH_BITS = ('not finite', 'lost symmetry', 'not positive definite', 'growing without bound')
+"""Bits of the ``health`` value a sensor sends with its estimate (bit 0 first; 0 = ok)."""
+
+
+def health_text(bits):
+    """Return the problems of a ``health`` bit mask joined by ', ' ('' for 0)."""
+    return ', '.join(name for b, name in enumerate(HEALTH_BITS) if int(bits) >> b & 1)
+
 
 STATS_NAMES = ('sigma_f_rel_err', 'sq_err', 'mse', 'nees', 'nees_t', 'level')
 """Order of the values in the ``stats`` segment of an ``indices`` message."""
@@ -169,6 +199,9 @@ _CDR_LE = b'\x00\x01\x00\x00'
 
 
 def _deserialize(raw, layout_name, sender):
+    # Imported here: the codec (and the protocol layer above it) must not need rclpy.
+    from rclpy.serialization import deserialize_message
+
     try:
         return deserialize_message(raw, Float64MultiArray)
     except Exception as err:  # noqa: B902 - rclpy raises its own RMWError, not public

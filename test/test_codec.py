@@ -3,7 +3,7 @@
 import array
 
 from cmdf_ros import codec
-from cmdf_ros.bookkeeping import COUNTER_NAMES
+from cmdf_ros.codec import COUNTER_NAMES
 import numpy as np
 import pytest
 from std_msgs.msg import Float64MultiArray

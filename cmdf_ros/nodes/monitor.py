@@ -6,9 +6,9 @@ of all sensors with core.indices.index_step, checks each reported Sigma^f agains
 one (a relative mismatch beyond ``sigma_f_rtol`` is a consensus fault), keeps each sensor's
 error statistics (MSE, NEES, empirical error covariance), publishes the indices on
 ``monitor/indices`` (when someone subscribes) and, every ``diagnostics_period`` seconds and at
-the end, one diagnostic_msgs/DiagnosticStatus per sensor on /diagnostics (bookkeeping.verdict:
-OK; WARN when overconfident, Sigma^t not <= Sigma^f, or degraded; ERROR when silent or
-inconsistent; STALE before the first step).
+the end, one diagnostic_msgs/DiagnosticStatus per sensor on /diagnostics
+(protocol.monitoring.verdict: OK; WARN when overconfident, Sigma^t not <= Sigma^f, or
+degraded; ERROR when silent or inconsistent; STALE before the first step).
 The steady states and trace bounds of core.steady are published once on the latched
 ``monitor/steady``. With ``record`` set it writes one JSON line per step (see docs/NETWORK.md).
 """
@@ -29,15 +29,15 @@ from std_msgs.msg import Float64MultiArray
 from . import common
 from .common import param
 from .. import codec
-from ..bookkeeping import COUNTER_NAMES
-from ..bookkeeping import CovarianceWatch
-from ..bookkeeping import EndpointBarrier
-from ..bookkeeping import ErrorStats
-from ..bookkeeping import FAULT_COUNTERS
-from ..bookkeeping import health_text
-from ..bookkeeping import RateMeter
-from ..bookkeeping import StepAssembler
-from ..bookkeeping import verdict
+from ..codec import COUNTER_NAMES
+from ..protocol.monitoring import CovarianceWatch
+from ..protocol.startup import EndpointBarrier
+from ..protocol.monitoring import ErrorStats
+from ..codec import FAULT_COUNTERS
+from ..codec import health_text
+from ..protocol.monitoring import RateMeter
+from ..protocol.joins import StepAssembler
+from ..protocol.monitoring import verdict
 from ..core import indices
 from ..core.errors import NotStabilisableError
 from ..core.scenario import load_scenario

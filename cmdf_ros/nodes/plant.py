@@ -26,9 +26,9 @@ from std_msgs.msg import Float64MultiArray
 from . import common
 from .common import param
 from .. import codec
-from ..bookkeeping import EndpointBarrier
-from ..bookkeeping import ReadyFlags
-from ..bookkeeping import StepCollector
+from ..protocol.startup import EndpointBarrier
+from ..protocol.startup import ReadyFlags
+from ..protocol.joins import StepCollector
 from ..core.scenario import load_scenario
 from ..core.simulate import Plant
 

@@ -3,7 +3,7 @@ The CMDF sensor node: one sensor of the network.
 
 On the measurement of step k it predicts, runs L consensus rounds exchanging (U, V) with its
 in-neighbours, corrects, and publishes x_{k|k} and Sigma^f_{k|k}. The arithmetic is
-core.cmdf.SensorFilter; the round buffering is bookkeeping.ConsensusDriver; this node only
+core.cmdf.SensorFilter; the round buffering is protocol.consensus.ConsensusDriver; this node only
 decodes, drives and publishes. Each round is mixed inside the subscription callback that
 delivers its last missing pair, so no timer sits on the hot path.
 
@@ -26,10 +26,10 @@ from std_msgs.msg import Float64MultiArray
 from . import common
 from .common import param
 from .. import codec
-from ..bookkeeping import ConsensusDriver
-from ..bookkeeping import CovarianceWatch
-from ..bookkeeping import EndpointBarrier
-from ..bookkeeping import health_text
+from ..protocol.consensus import ConsensusDriver
+from ..protocol.monitoring import CovarianceWatch
+from ..protocol.startup import EndpointBarrier
+from ..codec import health_text
 from ..core.cmdf import SensorFilter
 from ..core.scenario import load_scenario
 

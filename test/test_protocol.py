@@ -1,8 +1,12 @@
-"""The protocol classes of cmdf_ros.bookkeeping, driven without ROS."""
+"""The protocol classes of cmdf_ros.protocol, driven without ROS."""
 
 import os
 
-from cmdf_ros import bookkeeping as bk
+from cmdf_ros import codec
+from cmdf_ros.protocol import consensus
+from cmdf_ros.protocol import joins
+from cmdf_ros.protocol import monitoring
+from cmdf_ros.protocol import startup
 from cmdf_ros.core.cmdf import run_network
 from cmdf_ros.core.cmdf import SensorFilter
 from cmdf_ros.core.scenario import load_scenario
@@ -31,7 +35,7 @@ class Bus:
         for i in range(1, scenario.N + 1):
             f = SensorFilter(scenario, i)
             kwargs = {} if clock is None else {'clock': clock}
-            self.drivers[i] = bk.ConsensusDriver(
+            self.drivers[i] = consensus.ConsensusDriver(
                 f, scenario.L, self._sender(i), self._estimator(i), deadline=deadline, **kwargs)
         self.readers = {i: [j for j in self.drivers if i in self.drivers[j].neighbours]
                         for i in self.drivers}
@@ -102,10 +106,10 @@ def _single(L=2):
     s = _scenario('example1', L)
     sent, estimates = [], []
     now = [0.0]
-    d = bk.ConsensusDriver(SensorFilter(s, 2), s.L,
-                           lambda step, rnd, pair: sent.append((step, rnd)),
-                           lambda step, x, P, c: estimates.append(step),
-                           deadline=1.0, clock=lambda: now[0])
+    d = consensus.ConsensusDriver(SensorFilter(s, 2), s.L,
+                                  lambda step, rnd, pair: sent.append((step, rnd)),
+                                  lambda step, x, P, c: estimates.append(step),
+                                  deadline=1.0, clock=lambda: now[0])
     return d, sent, estimates, now
 
 
@@ -201,13 +205,13 @@ def test_deadline_weighting_equals_moving_the_weight_to_self():
 def test_endpoint_barrier_and_ready_flags():
     """The barrier lists what is unmatched; the flags list who has not reported."""
     counts = {'a': 0}
-    b = bk.EndpointBarrier()
+    b = startup.EndpointBarrier()
     b.expect('s1/consensus', lambda: counts['a'], 2)
     assert not b.ready() and b.missing() == ['s1/consensus (0/2)']
     counts['a'] = 2
     assert b.ready() and b.missing() == []
-    assert bk.EndpointBarrier().ready()
-    flags = bk.ReadyFlags([1, 2], monitor=True)
+    assert startup.EndpointBarrier().ready()
+    flags = startup.ReadyFlags([1, 2], monitor=True)
     assert flags.add('sensor', 1) and not flags.add('sensor', 1)
     assert not flags.add('sensor', 7)
     assert flags.missing() == ['monitor', 'sensor 2']
@@ -218,7 +222,7 @@ def test_endpoint_barrier_and_ready_flags():
 
 def test_step_collector():
     """The plant's lockstep: True exactly once, when the last sensor of a step reports."""
-    c = bk.StepCollector([1, 2, 3])
+    c = joins.StepCollector([1, 2, 3])
     assert not c.add(1, 1) and not c.add(1, 3) and not c.add(1, 3)
     assert c.missing(1) == [2]
     assert c.add(1, 2) and c.complete(1)
@@ -229,7 +233,7 @@ def test_step_collector():
 
 def test_step_assembler_orders_and_times_out():
     """Steps come out in order when complete, or with the missing parts absent when overdue."""
-    a = bk.StepAssembler([1, 2])
+    a = joins.StepAssembler([1, 2])
     assert a.add_estimate(2, 1, 'e21', now=0.0) == 'ok'
     assert a.add_truth(2, 't2', now=0.0) == 'ok'
     assert a.add_estimate(2, 2, 'e22', now=0.0) == 'ok'
@@ -253,7 +257,7 @@ def test_step_assembler_orders_and_times_out():
 
 def test_error_stats():
     """MSE, NEES and the empirical covariance of known error sequences, per sensor."""
-    st = bk.ErrorStats(3, 2)
+    st = monitoring.ErrorStats(3, 2)
     assert np.isnan(st.mse).all()
     P = np.diag([1.0, 4.0])
     both = np.stack([P, P])
@@ -271,7 +275,7 @@ def test_error_stats():
 
 def test_rate_meter():
     """Events per second over the window."""
-    r = bk.RateMeter(window=1.0)
+    r = monitoring.RateMeter(window=1.0)
     assert r.rate(0.0) == 0.0
     for t in np.arange(0.0, 2.0, 0.1):
         r.tick(float(t))
@@ -281,16 +285,16 @@ def test_rate_meter():
 
 def test_verdict_levels():
     """ERROR for silent or inconsistent, WARN for degraded or overconfident, else OK."""
-    assert bk.verdict(True, None, 1e-6, False, {})[0] == bk.ERROR
-    level, text = bk.verdict(False, 1e-3, 1e-6, False, {})
-    assert level == bk.ERROR and 'inconsistent' in text
-    assert bk.verdict(False, float('nan'), 1e-6, False, {})[0] == bk.ERROR
-    level, text = bk.verdict(False, 1e-12, 1e-6, False, {'dropped': 2})
-    assert level == bk.WARN and 'dropped=2' in text
-    assert bk.verdict(False, 0.0, 1e-6, True, {})[0] == bk.WARN
-    assert bk.verdict(False, 0.0, 1e-6, False, {}, 'Sigma <= Sigma^f') == (
-        bk.OK, 'ok (Sigma <= Sigma^f)')
-    assert set(bk.FAULT_COUNTERS) == set(bk.COUNTER_NAMES) - {'rounds', 'future'}
+    assert monitoring.verdict(True, None, 1e-6, False, {})[0] == codec.ERROR
+    level, text = monitoring.verdict(False, 1e-3, 1e-6, False, {})
+    assert level == codec.ERROR and 'inconsistent' in text
+    assert monitoring.verdict(False, float('nan'), 1e-6, False, {})[0] == codec.ERROR
+    level, text = monitoring.verdict(False, 1e-12, 1e-6, False, {'dropped': 2})
+    assert level == codec.WARN and 'dropped=2' in text
+    assert monitoring.verdict(False, 0.0, 1e-6, True, {})[0] == codec.WARN
+    assert monitoring.verdict(False, 0.0, 1e-6, False, {}, 'Sigma <= Sigma^f') == (
+        codec.OK, 'ok (Sigma <= Sigma^f)')
+    assert set(codec.FAULT_COUNTERS) == set(codec.COUNTER_NAMES) - {'rounds', 'future'}
 
 
 def test_coefficients_follow_the_weights_actually_used():
@@ -369,8 +373,8 @@ def test_rejoin_starts_from_a_neighbour_estimate():
     """A first measurement of step > 1 holds until a neighbour's posterior is handed over."""
     s = _scenario('example1', 1)
     got = []
-    d = bk.ConsensusDriver(SensorFilter(s, 2), 1, lambda *a: None,
-                           lambda step, x, P, c: got.append(step), rejoin=True, hold=True)
+    d = consensus.ConsensusDriver(SensorFilter(s, 2), 1, lambda *a: None,
+                                  lambda step, x, P, c: got.append(step), rejoin=True, hold=True)
     d.on_measurement(7, np.array([0.5]))
     assert d.joining == 7 and d.collecting == (7, 0)
     d.on_round(70, 0, 1, _pair())             # beyond step 1 + 64, not beyond step 7 + 64
@@ -389,26 +393,26 @@ def test_rejoin_starts_from_a_neighbour_estimate():
 
 def test_covariance_watch_reports_growth_of_an_undetectable_model():
     """Growth beyond twice the minimum trace is reported when the model says it never stops."""
-    w = bk.CovarianceWatch(2.0, unseen=(1.0,), name='P')
+    w = monitoring.CovarianceWatch(2.0, unseen=(1.0,), name='P')
     assert w.check(np.eye(2)) == (0, '')
     bits, text = w.check(3 * np.eye(2))
-    assert bits == 8 and 'growing without bound' in text and bk.health_text(bits) == (
+    assert bits == 8 and 'growing without bound' in text and codec.health_text(bits) == (
         'growing without bound')
-    assert bk.CovarianceWatch(2.0).check(3 * np.eye(2))[0] == 0
-    assert bk.CovarianceWatch(2.0).check(np.array([[1.0, np.nan], [0.0, 1.0]]))[0] & 1
-    assert bk.verdict(False, 0.0, 1e-6, False, {}, health='P: x')[0] == bk.ERROR
+    assert monitoring.CovarianceWatch(2.0).check(3 * np.eye(2))[0] == 0
+    assert monitoring.CovarianceWatch(2.0).check(np.array([[1.0, np.nan], [0.0, 1.0]]))[0] & 1
+    assert monitoring.verdict(False, 0.0, 1e-6, False, {}, health='P: x')[0] == codec.ERROR
 
 
 def test_step_collector_and_assembler_skip_absent_sensors():
     """The plant and the monitor wait for a dead sensor once, then not until it reports."""
-    c = bk.StepCollector([1, 2, 3])
+    c = joins.StepCollector([1, 2, 3])
     c.add(1, 1)
     c.add(1, 2)
     assert not c.complete(1) and c.mark_absent([3]) and c.complete(1)
     assert c.add(2, 1) is False and c.add(2, 2) is True
     c.add(5, 3)                                # back: waited for again
     assert not c.complete(6)
-    a = bk.StepAssembler([1, 2])
+    a = joins.StepAssembler([1, 2])
     for k in (1, 2, 3):
         a.add_truth(k, f't{k}', now=0.0)
     a.add_estimate(1, 1, 'e11', now=0.0)
@@ -434,7 +438,7 @@ def test_step_assembler_settles_a_step_on_the_neighbours_evidence():
     def left_out(est):
         return est[1]
 
-    a = bk.StepAssembler([1, 2, 3], left_out=left_out)
+    a = joins.StepAssembler([1, 2, 3], left_out=left_out)
     a.add_truth(1, 't1', now=0.0)
     a.add_estimate(1, 1, ('e11', ()), now=0.0)
     a.add_estimate(1, 2, ('e12', (1,)), now=0.0)          # evidence about 1, who is here
@@ -445,7 +449,7 @@ def test_step_assembler_settles_a_step_on_the_neighbours_evidence():
     assert a.pop_ready(now=0.2, timeout=5.0) == []         # step 1 still waits for 3
     assert [k for k, _, _ in a.pop_ready(now=5.1, timeout=5.0)] == [1, 2]
     assert a.absent == {3: None}
-    b = bk.StepAssembler([1, 2, 3], left_out=left_out)
+    b = joins.StepAssembler([1, 2, 3], left_out=left_out)
     b.add_estimate(1, 2, ('e12', (3,)), now=0.0)
     assert b.pop_ready(now=0.0, timeout=5.0) == []         # 1 is slow: nobody missed it
     b.add_estimate(1, 1, ('e11', ()), now=0.0)
@@ -456,8 +460,8 @@ def test_step_assembler_settles_a_step_on_the_neighbours_evidence():
     assert [k for k, _, _ in out] == [1] and sorted(out[0][2]) == [1, 2]
     assert not b.settling()
     assert b.absent == {3: None} and b.went_without(out[0][2]) == {3}
-    assert bk.StepAssembler([1, 2]).went_without({1: 'x'}) == set()
-    c = bk.StepAssembler([1, 2, 3], left_out=left_out)
+    assert joins.StepAssembler([1, 2]).went_without({1: 'x'}) == set()
+    c = joins.StepAssembler([1, 2, 3], left_out=left_out)
     c.add_truth(1, 't1', now=0.0)
     c.add_estimate(1, 1, ('e11', (2,)), now=0.0)
     c.add_estimate(1, 3, ('e13', (2,)), now=0.0)
@@ -469,7 +473,7 @@ def test_step_assembler_settles_a_step_on_the_neighbours_evidence():
 
 def test_step_collector_settles_on_evidence_after_the_grace():
     """The plant goes on without 3 once 2 went without it for the grace; a late 3 is back."""
-    c = bk.StepCollector([1, 2, 3])
+    c = joins.StepCollector([1, 2, 3])
     c.add(1, 1)
     c.add(1, 2, went_without=[3])
     assert c.settle(1, now=0.0, grace=0.1) == set() and not c.complete(1)
@@ -488,7 +492,7 @@ def test_a_leaf_whose_only_neighbour_is_gone_runs_its_rounds_alone():
     s = _scenario('example1', 3)
     sent, estimates = [], []
     now = [0.0]
-    d = bk.ConsensusDriver(SensorFilter(s, 1), 3,
+    d = consensus.ConsensusDriver(SensorFilter(s, 1), 3,
                            lambda step, rnd, pair: sent.append((step, rnd)),
                            lambda step, x, P, c: estimates.append(step),
                            deadline=1.0, clock=lambda: now[0])

@@ -1,0 +1,83 @@
+"""
+The JSON Lines record of a network run: its one writer and its one reader.
+
+One line per step, in step order, flushed as each step completes (docs/NETWORK.md has every
+key). The monitor writes it through `RecordWriter`; cmdf-launch follows it while the run goes
+(`RecordTail`) and reads it at the end (`read_record`), as do the tests and benchmarks.
+"""
+
+import json
+import math
+
+
+def plain(value):
+    """
+    Return a JSON-safe copy of `value`.
+
+    numpy arrays and scalars become lists and numbers, tuples lists, dict keys strings, and
+    NaN and infinities None (JSON has no such numbers; Python's json would write NaN).
+    """
+    if isinstance(value, dict):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if hasattr(value, 'tolist'):
+        return plain(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+class RecordWriter:
+    """Write the record, one flushed line per step."""
+
+    def __init__(self, path):
+        """Open `path` for writing (OSError when it cannot be written)."""
+        self.path = path
+        self._file = open(path, 'w', encoding='utf-8')
+
+    def write(self, row):
+        """Append one step's row (a dict of plain data) and flush it."""
+        self._file.write(json.dumps(row) + '\n')
+        self._file.flush()
+
+    def close(self):
+        """Close the file (idempotent)."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def read_record(path):
+    """Return every line of a record file as a dict, in order."""
+    with open(path, encoding='utf-8') as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+class RecordTail:
+    """Follow a record file while it is written: count lines, keep the last one."""
+
+    def __init__(self, path):
+        """Follow `path` (it may not exist yet)."""
+        self.path = path
+        self.count = 0
+        self.last = None
+        self._pos = 0
+        self._partial = b''
+
+    def poll(self):
+        """Read what was appended; return the number of complete lines so far."""
+        try:
+            with open(self.path, 'rb') as f:
+                f.seek(self._pos)
+                chunk = f.read()
+        except OSError:
+            return self.count
+        self._pos += len(chunk)
+        lines = (self._partial + chunk).split(b'\n')
+        self._partial = lines.pop()
+        for line in lines:
+            if line.strip():
+                self.count += 1
+                self.last = line
+        return self.count

@@ -1,0 +1,59 @@
+"""The start barrier: matched DDS endpoints and latched ready flags (no rclpy)."""
+
+
+class EndpointBarrier:
+    """
+    The start barrier over matched DDS endpoints.
+
+    Each expectation is a description, a callable returning the current matched count (e.g.
+    ``pub.get_subscription_count``) and the count required.
+    """
+
+    def __init__(self):
+        """Start with no expectations (an empty barrier is ready)."""
+        self._checks = []
+
+    def expect(self, description, count, required):
+        """Require count() >= required for the endpoint `description`."""
+        self._checks.append((description, count, int(required)))
+
+    def missing(self):
+        """Return 'description (have/need)' for every endpoint not yet matched."""
+        out = []
+        for description, count, required in self._checks:
+            have = count()
+            if have < required:
+                out.append(f'{description} ({have}/{required})')
+        return out
+
+    def ready(self):
+        """Tell whether every endpoint is matched."""
+        return all(count() >= required for _, count, required in self._checks)
+
+
+class ReadyFlags:
+    """The ready flags the plant waits for: one per sensor id, and the monitor's."""
+
+    def __init__(self, sensor_ids, monitor=True):
+        """Expect the given sensor ids, and the monitor when `monitor`."""
+        self._expected = {('sensor', int(i)) for i in sensor_ids}
+        if monitor:
+            self._expected.add(('monitor', 0))
+        self._seen = set()
+
+    def add(self, role, sender):
+        """Record a flag ('sensor', id) or ('monitor', 0); return True if it was new."""
+        key = (role, int(sender))
+        if key not in self._expected or key in self._seen:
+            return False
+        self._seen.add(key)
+        return True
+
+    def complete(self):
+        """Tell whether every expected flag is in."""
+        return self._seen == self._expected
+
+    def missing(self):
+        """Return the names of the flags still missing, e.g. ['monitor', 'sensor 3']."""
+        return sorted(role if role == 'monitor' else f'{role} {i}'
+                      for role, i in self._expected - self._seen)
