@@ -493,9 +493,9 @@ def test_a_leaf_whose_only_neighbour_is_gone_runs_its_rounds_alone():
     sent, estimates = [], []
     now = [0.0]
     d = consensus.ConsensusDriver(SensorFilter(s, 1), 3,
-                           lambda step, rnd, pair: sent.append((step, rnd)),
-                           lambda step, x, P, c: estimates.append(step),
-                           deadline=1.0, clock=lambda: now[0])
+                                  lambda step, rnd, pair: sent.append((step, rnd)),
+                                  lambda step, x, P, c: estimates.append(step),
+                                  deadline=1.0, clock=lambda: now[0])
     assert d.neighbours == (2,)
     d.on_measurement(1, np.array([0.5]))
     d.on_round(1, 0, 2, _pair())
