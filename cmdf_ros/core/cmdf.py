@@ -15,7 +15,24 @@ knows):
 reference the distributed network is tested against.
 """
 
+from typing import NamedTuple
+
 import numpy as np
+
+from .linalg import sym
+
+
+class RoundTerms(NamedTuple):
+    """
+    What one sensor sends in one consensus round: U^(m), V^(m) and its fusion coefficients.
+
+    c^(m) is mixed with the same weights as U and V (c^(0) = e_i), so that
+    U^(m)_i = sum_j [c_i^(m)]_j U^(0)_j whatever was missing; None when not known.
+    """
+
+    U: np.ndarray
+    V: np.ndarray
+    c: np.ndarray = None
 
 
 def local_information(H, R_nominal, y, N):
@@ -29,35 +46,36 @@ def local_information(H, R_nominal, y, N):
     H = np.asarray(H, dtype=float)
     RinvH = np.linalg.solve(R_nominal, H)
     Rinvy = np.linalg.solve(R_nominal, np.asarray(y, dtype=float))
-    U = N * (H.T @ RinvH)
-    # The exact product is symmetric; rounding is not, and asymmetry would leak into P.
-    U = 0.5 * (U + U.T)
+    U = sym(N * (H.T @ RinvH))
     V = N * (H.T @ Rinvy)
     return U, V
 
 
-def mix(weights, values):
+def weighted_sum(weights, values, order):
     """
-    Return one consensus round, sum_j l_ij X_j.
+    Return sum_j l_ij X_j, added term by term in `order` (ascending sender id).
 
-    Summed in ascending sender id so that every process adds in the same order and the
-    distributed result equals the in-process one bit for bit where the inputs are equal.
+    The one place the consensus sum is written: every process adds in the same order, so
+    the distributed result equals the in-process one bit for bit where the inputs are equal.
     """
-    missing = sorted(set(weights) - set(values))
-    if missing:
-        raise KeyError(f'mix: no value from sender(s) {missing}')
     total = None
-    for j in sorted(weights):
+    for j in order:
         term = weights[j] * values[j]
         total = term if total is None else total + term
     return total
 
 
+def mix(weights, values):
+    """Return one consensus round, sum_j l_ij X_j (`weighted_sum` in ascending sender id)."""
+    missing = sorted(set(weights) - set(values))
+    if missing:
+        raise KeyError(f'mix: no value from sender(s) {missing}')
+    return weighted_sum(weights, values, sorted(weights))
+
+
 def predict(F, Q_nominal, x, P):
     """Return the prediction x_{k|k-1} = F x, P_{k|k-1} = F P F^T + Q^u."""
-    x_prior = F @ x
-    P_prior = F @ P @ F.T + Q_nominal
-    return x_prior, 0.5 * (P_prior + P_prior.T)
+    return F @ x, sym(F @ P @ F.T + Q_nominal)
 
 
 def correct(x_prior, P_prior, U, V):
@@ -68,11 +86,8 @@ def correct(x_prior, P_prior, U, V):
     """
     n = P_prior.shape[0]
     eye = np.eye(n)
-    info_prior = np.linalg.solve(P_prior, eye)
-    info_prior = 0.5 * (info_prior + info_prior.T)
-    info_post = info_prior + U
-    P_post = np.linalg.solve(info_post, eye)
-    P_post = 0.5 * (P_post + P_post.T)
+    info_prior = sym(np.linalg.solve(P_prior, eye))
+    P_post = sym(np.linalg.solve(info_prior + U, eye))
     x_post = P_post @ (info_prior @ x_prior + V)
     return x_post, P_post
 
@@ -82,7 +97,7 @@ class SensorFilter:
     CMDF state of one sensor, driven one consensus round at a time.
 
     The owner calls `begin_step(y)`, then `mix_round(received)` L times (each time with the
-    round-m pairs of every sensor in `weights`, itself included), then `finish(U, V)`.
+    round-m `RoundTerms` of every sensor in `weights`, itself included), then `finish(U, V)`.
     """
 
     def __init__(self, scenario, sensor_id, L=None):
@@ -99,6 +114,7 @@ class SensorFilter:
         self.weights = {j + 1: float(row[j]) for j in range(scenario.N)
                         if row[j] > 0.0 or j == sensor_id - 1}
         self._order = tuple(sorted(self.weights))
+        self._unit = np.eye(scenario.N)[sensor_id - 1]
         self.x = np.array(scenario.x0, dtype=float)
         self.P = np.array(scenario.P0, dtype=float)
         self.k = 0
@@ -110,7 +126,7 @@ class SensorFilter:
         return tuple(j for j in sorted(self.weights) if j != self.sensor_id)
 
     def begin_step(self, y):
-        """Predict, then return the round-0 pair (U^(0)_i, V^(0)_i) for measurement y."""
+        """Predict, then return the round-0 terms (U^(0)_i, V^(0)_i, e_i) for measurement y."""
         s = self.scenario
         y = np.asarray(y, dtype=float)
         if y.shape != (self.sensor.m,):
@@ -119,28 +135,30 @@ class SensorFilter:
         if not np.all(np.isfinite(y)):
             raise ValueError(f'sensor {self.sensor_id}: measurement is not finite: {y}')
         self._prior = predict(s.F, s.Q_nominal, self.x, self.P)
-        return local_information(self.sensor.H, self.sensor.R_nominal, y, s.N)
+        return RoundTerms(*local_information(self.sensor.H, self.sensor.R_nominal, y, s.N),
+                          self._unit)
 
     def mix_round(self, received):
-        """Return the next round's pair from `received[j] = (U_j, V_j)`, self included."""
+        """
+        Return the next round's `RoundTerms` from `received[j]` (self included).
+
+        U, V and c are each `weighted_sum`s in ascending sender id; c is None when some
+        sender's c is not known.
+        """
         missing = [j for j in self._order if j not in received]
         if missing:
             raise KeyError(f'mix: no value from sender(s) {missing}')
-        U = V = None
-        # Ascending sender id, exactly the order of mix(): the hot path of every round, so it
-        # avoids mix()'s two temporary dicts.
-        for j in self._order:
-            w = self.weights[j]
-            Uj, Vj = received[j]
-            if U is None:
-                U, V = w * Uj, w * Vj
-            else:
-                U = U + w * Uj
-                V = V + w * Vj
-        return 0.5 * (U + U.T), V
+        w, order = self.weights, self._order
+        terms = [received[j] for j in order]
+        U = weighted_sum(w, {j: t[0] for j, t in zip(order, terms)}, order)
+        V = weighted_sum(w, {j: t[1] for j, t in zip(order, terms)}, order)
+        c = None
+        if all(len(t) > 2 and t[2] is not None for t in terms):
+            c = weighted_sum(w, {j: t[2] for j, t in zip(order, terms)}, order)
+        return RoundTerms(sym(U), V, c)
 
-    def finish(self, U, V):
-        """Correct with the round-L pair, store and return (x_{k|k}, P_{k|k})."""
+    def finish(self, U, V, c=None):
+        """Correct with the round-L U, V (c is not needed), store and return (x_{k|k}, P_{k|k})."""
         if self._prior is None:
             raise RuntimeError('finish() called before begin_step()')
         x_prior, P_prior = self._prior

@@ -28,13 +28,11 @@ from itertools import permutations
 
 import numpy as np
 
-
-def _sym(A):
-    return 0.5 * (A + np.swapaxes(A, -1, -2))
+from .linalg import sym
 
 
 def _inv(A):
-    return _sym(np.linalg.inv(A))
+    return sym(np.linalg.inv(A))
 
 
 def sensor_terms(scenario):
@@ -46,7 +44,7 @@ def sensor_terms(scenario):
         B.append(s.H.T @ np.linalg.solve(s.R, s.H))
         C.append(Ru_inv_H.T @ s.R @ Ru_inv_H)
         D.append(Ru_inv_H.T @ (s.R_nominal - s.R) @ Ru_inv_H)
-    return tuple(_sym(np.array(X)) for X in (A, B, C, D))
+    return tuple(sym(np.array(X)) for X in (A, B, C, D))
 
 
 @dataclass(frozen=True)
@@ -90,7 +88,7 @@ def phi_terms_from_coefficients(scenario, WL, L=-1):
     NL = N * WL
 
     def wsum(weights, X):
-        return _sym(np.einsum('ij,jab->iab', weights, X))
+        return sym(np.einsum('ij,jab->iab', weights, X))
 
     return PhiTerms(L=L, WL=WL,
                     phi=wsum(NL, B), phi_f=wsum(NL, A), phi_t=wsum(NL ** 2, C),
@@ -99,7 +97,7 @@ def phi_terms_from_coefficients(scenario, WL, L=-1):
 
 
 def _prior(F, P, Q):
-    return _sym(np.einsum('ab,ibc,dc->iad', F, P, F) + Q)
+    return sym(np.einsum('ab,ibc,dc->iad', F, P, F) + Q)
 
 
 def index_step(scenario, terms, sigma, sigma_f, sigma_t):
@@ -117,11 +115,11 @@ def index_step(scenario, terms, sigma, sigma_f, sigma_t):
     sf_post = _inv(_inv(sfp) + terms.phi_f)
     G = sf_post @ np.linalg.inv(sfp)
     propagated = G @ stp @ np.swapaxes(G, -1, -2)
-    st_post = _sym(propagated + sf_post @ terms.phi_t @ sf_post)
+    st_post = sym(propagated + sf_post @ terms.phi_t @ sf_post)
     # R^ts = K^f (R-bar - R~) K^f^T = Sigma^f Phi^ts Sigma^f: the paper's
     # eq. (lemma sigmat-sigma 2) after Sigma^f_{k|k-1} C-bar = Sigma^f_{k|k}.
-    r_ts = _sym(sf_post @ terms.phi_ts @ sf_post)
-    st_tilde = _sym(propagated + sf_post @ terms.phi_tilde @ sf_post)
+    r_ts = sym(sf_post @ terms.phi_ts @ sf_post)
+    st_tilde = sym(propagated + sf_post @ terms.phi_tilde @ sf_post)
     return {'sigma_prior': sp, 'sigma': s_post, 'sigma_f_prior': sfp, 'sigma_f': sf_post,
             'sigma_t_prior': stp, 'sigma_t': st_post, 'gain_factor': G, 'r_ts': r_ts,
             'sigma_t_tilde': st_tilde}
@@ -194,9 +192,9 @@ def loewner(A, B, tol=RELATION_TOL):
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
-    ev = np.linalg.eigvalsh(_sym(B - A))
-    scale = np.maximum(np.abs(np.linalg.eigvalsh(_sym(A))).max(axis=-1),
-                       np.abs(np.linalg.eigvalsh(_sym(B))).max(axis=-1))
+    ev = np.linalg.eigvalsh(sym(B - A))
+    scale = np.maximum(np.abs(np.linalg.eigvalsh(sym(A))).max(axis=-1),
+                       np.abs(np.linalg.eigvalsh(sym(B))).max(axis=-1))
     eps = tol * np.maximum(scale, np.finfo(float).tiny)
     ge = ev.min(axis=-1) >= -eps          # B - A >= 0  <=>  A <= B
     le = ev.max(axis=-1) <= eps           # B - A <= 0  <=>  A >= B

@@ -380,8 +380,9 @@ def _weights(value, N, edges):
                             'by an edge')
     # j sends to i when l_ij > 0; the network works only if every sensor hears every other.
     arcs = [(j + 1, i + 1) for i, j in np.argwhere(W > 0) if i != j]
-    deaf = sorted(set(range(1, N + 1)) - set(_directed_reach(N, arcs)))
-    mute = sorted(set(range(1, N + 1)) - set(_directed_reach(N, [(b, a) for a, b in arcs])))
+    everyone = set(range(1, N + 1))
+    deaf = sorted(everyone - set(reachable(N, arcs, directed=True)))
+    mute = sorted(everyone - set(reachable(N, [(b, a) for a, b in arcs], directed=True)))
     if deaf:
         raise ScenarioError(field, 'the positive weights do not form a strongly connected '
                             f'network: {_ids(deaf)} never receive information from sensor 1')
@@ -398,20 +399,6 @@ def _weights(value, N, edges):
     if zeros:
         warnings.append(f'{field}: zero diagonal weight for {_ids(zeros)}; {_THEORY_NOTE}')
     return W, 'explicit', tuple(warnings)
-
-
-def _directed_reach(N, arcs, start=1):
-    out = {k: [] for k in range(1, N + 1)}
-    for a, b in arcs:
-        out[a].append(b)
-    seen = {start}
-    stack = [start]
-    while stack:
-        for b in out[stack.pop()]:
-            if b not in seen:
-                seen.add(b)
-                stack.append(b)
-    return seen
 
 
 def _ids(ids):

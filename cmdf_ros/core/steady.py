@@ -42,10 +42,7 @@ from scipy import linalg
 
 from .errors import NotStabilisableError
 from .indices import phi_terms, sensor_terms
-
-
-def _sym(A):
-    return 0.5 * (A + A.T)
+from .linalg import sym
 
 
 def unobservable_modes(F, Phi, unstable_only=True, tol=1e-9):
@@ -87,13 +84,13 @@ def _information_dare(F, Q, Phi):
     scipy's solve_discrete_are(F^T, H^T, Q, R) solves the Kalman prior DARE for a measurement
     (H, R); Phi is factored as H^T R^-1 H over its range so rank-deficient Phi works.
     """
-    lam, V = np.linalg.eigh(_sym(Phi))
+    lam, V = np.linalg.eigh(sym(Phi))
     keep = lam > 1e-12 * max(1.0, lam.max(initial=0.0))
     if not keep.any():
-        return _sym(linalg.solve_discrete_lyapunov(F, Q))
+        return sym(linalg.solve_discrete_lyapunov(F, Q))
     H = V[:, keep].T
     R = np.diag(1.0 / lam[keep])
-    return _sym(linalg.solve_discrete_are(F.T, H.T, Q, R))
+    return sym(linalg.solve_discrete_are(F.T, H.T, Q, R))
 
 
 @dataclass(frozen=True)
@@ -156,22 +153,22 @@ def steady_state(scenario, L=None):
     for i in range(N):
         sp = _information_dare(F, Q, terms.phi[i])
         sfp = _information_dare(F, Qu, terms.phi_f[i])
-        sf = _sym(np.linalg.inv(np.linalg.inv(sfp) + terms.phi_f[i]))
+        sf = sym(np.linalg.inv(np.linalg.inv(sfp) + terms.phi_f[i]))
         G = sf @ np.linalg.inv(sfp)
         Fb = F @ G
         if max(abs(np.linalg.eigvals(Fb))) >= 1.0:
             raise NotStabilisableError(
                 f'sensor {i + 1} at L={terms.L}: the steady-state filter F(I - K H~) is not '
                 'Schur stable; the error covariance has no steady state')
-        stp = _sym(linalg.solve_discrete_lyapunov(Fb, F @ sf @ terms.phi_t[i] @ sf @ F.T + Q))
+        stp = sym(linalg.solve_discrete_lyapunov(Fb, F @ sf @ terms.phi_t[i] @ sf @ F.T + Q))
         out['sigma_prior'][i] = sp
-        out['sigma'][i] = _sym(np.linalg.inv(np.linalg.inv(sp) + terms.phi[i]))
+        out['sigma'][i] = sym(np.linalg.inv(np.linalg.inv(sp) + terms.phi[i]))
         out['sigma_f_prior'][i] = sfp
         out['sigma_f'][i] = sf
         out['sigma_t_prior'][i] = stp
-        out['sigma_t'][i] = _sym(G @ stp @ G.T + sf @ terms.phi_t[i] @ sf)
+        out['sigma_t'][i] = sym(G @ stp @ G.T + sf @ terms.phi_t[i] @ sf)
         out['F_bar'][i] = Fb
-        P = _sym(linalg.solve_discrete_lyapunov(Fb.T, eye))
+        P = sym(linalg.solve_discrete_lyapunov(Fb.T, eye))
         out['P'][i] = P
         rho[i], rho_printed[i] = _rho(scenario, i, NL[i], lbar[i], A, sf, P, dQ)
     tf = np.trace(out['sigma_f_prior'], axis1=1, axis2=2)

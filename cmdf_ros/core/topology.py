@@ -46,14 +46,23 @@ def metropolis_weights(N, edges):
     return W
 
 
-def reachable(N, edges, start=1):
-    """Return the sorted ids reachable from ``start`` over undirected ``edges``."""
-    neighbours = _neighbour_sets(N, edges)
+def reachable(N, edges, start=1, directed=False):
+    """
+    Return the sorted ids reachable from ``start``.
+
+    ``edges`` are undirected pairs, or arcs ``(a, b)`` from a to b when ``directed``.
+    """
+    if directed:
+        out = [set() for _ in range(int(N))]
+        for a, b in edges:
+            out[int(a) - 1].add(int(b) - 1)
+    else:
+        out = _neighbour_sets(N, edges)
     seen = {start - 1}
     queue = deque(seen)
     while queue:
         i = queue.popleft()
-        for j in neighbours[i]:
+        for j in out[i]:
             if j not in seen:
                 seen.add(j)
                 queue.append(j)

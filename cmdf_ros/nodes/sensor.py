@@ -277,9 +277,9 @@ class SensorNode(Node):
             on_round(m.step, m.rnd, m.sender, (m.U, m.V, m.c))
         return callback
 
-    def _send_round(self, step, rnd, pair):
-        # pair is (U, V, c): the fusion coefficients travel with the information pair.
-        self.pub_round.publish(self._consensus.encode_raw(step, rnd, self.sensor_id, *pair))
+    def _send_round(self, step, rnd, terms):
+        # The fusion coefficients c travel with the information pair (U, V).
+        self.pub_round.publish(self._consensus.encode_raw(step, rnd, self.sensor_id, *terms))
         if self._kill_at == (step, rnd):
             # Acknowledged first, so the neighbours have this round and miss the next one:
             # a death in the middle of a step, at a known place.

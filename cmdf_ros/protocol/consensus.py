@@ -14,6 +14,7 @@ import numpy as np
 
 from ..codec import COUNTER_NAMES
 from ..codec import FAULT_COUNTERS
+from ..core.cmdf import RoundTerms
 
 
 class Counters:
@@ -45,12 +46,13 @@ class ConsensusDriver:
     Sequence one sensor through its steps: predict, L consensus rounds, correct.
 
     `filt` has the interface of core.cmdf.SensorFilter (begin_step, mix_round, finish,
-    neighbours, sensor_id). The driver calls ``send_round(step, rnd, (U, V))`` for rounds
-    0..L-1 and ``send_estimate(step, x, P, counters)`` after the correction; both are called
-    from inside `on_measurement`, `on_round` or `check_deadline`, in order.
+    neighbours, sensor_id). The driver calls ``send_round(step, rnd, terms)`` (terms a
+    core.cmdf.RoundTerms) for rounds 0..L-1 and ``send_estimate(step, x, P, counters)`` after
+    the correction; both are called from inside `on_measurement`, `on_round` or
+    `check_deadline`, in order.
 
     ``deadline`` > 0 (seconds, measured by ``clock``) lets `check_deadline` complete a round
-    whose messages are overdue, using the sensor's own pair in place of each missing one (the
+    whose messages are overdue, using the sensor's own terms in place of each missing one (the
     missing weight moves to the sensor itself, so the weights still sum to 1); 0 waits forever.
 
     Liveness: an in-neighbour missing at a deadline is not waited for in the rest of the
@@ -59,12 +61,12 @@ class ConsensusDriver:
     every round mixes without waiting for it (its weight folded into the self weight, counted
     as ``degraded``) until a message from it arrives, after which it is waited for again from
     the next step on (`absent`). `missed` is, per sensor id - 1, the number of rounds of the
-    last finished step in which that in-neighbour's pair was replaced by the own one.
+    last finished step in which that in-neighbour's terms were replaced by the own ones.
 
-    Fusion coefficients: every round message is a triple (U, V, c) with c the sender's
+    Fusion coefficients: every round message is a `RoundTerms` (U, V, c) with c the sender's
     coefficient vector (N values, c^(0) = e_sender), mixed with the same effective weights as
     U and V, so that U^(L)_i = sum_j [c_i^(L)]_j U^(0)_j whatever was missing. `coefficients`
-    is the row of the last finished step (zeros if some neighbour sent a plain pair (U, V)).
+    is the row of the last finished step (zeros if some neighbour sent no c).
 
     Rejoin: with ``rejoin=True`` a first measurement of a step k0 > 1 means that this sensor
     was restarted in a running network: steps are held until `on_neighbour_estimate` hands it
@@ -88,13 +90,13 @@ class ConsensusDriver:
         self.max_ahead = int(max_ahead)
         self.counters = Counters()
         self.step = 0             # step being run, or the last one finished
-        self.rnd = 0              # the round whose pairs are being collected
+        self.rnd = 0              # the round whose terms are being collected
         self.busy = False
         self.finished = 0         # last step whose estimate was sent
         self._queued = 0          # last step whose measurement was accepted
         self._own = None
         self._round_started = 0.0
-        self._pending = {}        # (step, rnd) -> {sender: (step, rnd, pair)}
+        self._pending = {}        # (step, rnd) -> {sender: (step, rnd, RoundTerms)}
         self._measurements = deque()
         N = filt.scenario.N
         self._unit = np.eye(N)[self.sensor_id - 1]
@@ -104,7 +106,6 @@ class ConsensusDriver:
         self.absent = {}          # in-neighbour -> None (absent) or the step it is back from
         self._heard = {}          # in-neighbour -> last step of any message from it
         self._expected = frozenset(self.neighbours)   # awaited in the running step
-        self._c_known = True
         self.hold = bool(hold)
         self.rejoin_enabled = bool(rejoin)
         self.joining = None       # first measurement step of a rejoin not yet initialised
@@ -144,8 +145,8 @@ class ConsensusDriver:
         self._measurements.append((step, y))
         self._pump()
 
-    def on_round(self, step, rnd, sender, pair):
-        """Accept in-neighbour `sender`'s round-`rnd` pair of `step` (or triple (U, V, c))."""
+    def on_round(self, step, rnd, sender, terms):
+        """Accept in-neighbour `sender`'s round-`rnd` `RoundTerms` (U, V[, c]) of `step`."""
         if sender not in self._neighbour_set or not 0 <= rnd < self.L:
             self.counters.inc('foreign')
             return
@@ -167,7 +168,7 @@ class ConsensusDriver:
         if sender in slot:
             self.counters.inc('duplicate')
             return
-        slot[sender] = (step, rnd, pair)
+        slot[sender] = (step, rnd, RoundTerms(*terms))
         if key != current or not self.busy:
             self.counters.inc('future')
             return
@@ -260,19 +261,18 @@ class ConsensusDriver:
             if back is not None and back <= step:
                 del self.absent[j]
         self._expected = frozenset(j for j in self.neighbours if j not in self.absent)
-        self._c_known = True
         self._missed = np.zeros_like(self._unit)
-        self._own = self.filt.begin_step(y) + (self._unit,)
+        self._own = self.filt.begin_step(y)
         self._round_started = self._clock()
         if self.L > 0:
             self._send_round(step, 0, self._own)
 
     def _mix(self, key, slot):
         """
-        Mix the round `key` from `slot`; refuse (and count) pairs tagged with other rounds.
+        Mix the round `key` from `slot`; refuse (and count) terms tagged with other rounds.
 
         A neighbour not awaited (absent, or late at a deadline of this step) is replaced by the
-        sensor's own triple: its weight is folded into the self weight, for U, V and c alike.
+        sensor's own terms: its weight is folded into the self weight, for U, V and c alike.
         """
         if any((s, r) != key for s, r, _ in slot.values()):
             self.counters.inc('mixed')
@@ -289,16 +289,7 @@ class ConsensusDriver:
                 left_out = True
         if left_out:
             self.counters.inc('degraded')
-        c = None
-        weights = self.filt.weights
-        for j in sorted(weights):
-            item = received[j]
-            if len(item) < 3:
-                self._c_known = False
-                continue
-            term = weights[j] * item[2]
-            c = term if c is None else c + term
-        self._own = self.filt.mix_round({j: item[:2] for j, item in received.items()}) + (c,)
+        self._own = self.filt.mix_round(received)
         self.rnd += 1
         self.counters.inc('rounds')
         self._round_started = self._clock()
@@ -307,10 +298,11 @@ class ConsensusDriver:
         return True
 
     def _finish(self):
-        x, P = self.filt.finish(*self._own[:2])
-        c = self._own[2]
-        self.coefficients = (np.array(c, dtype=float) if self._c_known and c is not None
-                             else np.zeros_like(self._unit))
+        U, V, c = self._own
+        x, P = self.filt.finish(U, V)
+        # Unknown coefficients (a neighbour sent no c) are reported as zeros.
+        self.coefficients = (np.zeros_like(self._unit) if c is None
+                             else np.array(c, dtype=float))
         self.missed = self._missed
         self.busy = False
         self.finished = self.step
