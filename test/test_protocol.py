@@ -4,8 +4,9 @@ import os
 
 from cmdf_ros import codec
 from cmdf_ros.protocol import consensus
+from cmdf_ros.protocol import health
 from cmdf_ros.protocol import joins
-from cmdf_ros.protocol import monitoring
+from cmdf_ros.protocol import reporting
 from cmdf_ros.protocol import startup
 from cmdf_ros.core.cmdf import run_network
 from cmdf_ros.core.cmdf import SensorFilter
@@ -257,7 +258,7 @@ def test_step_assembler_orders_and_times_out():
 
 def test_error_stats():
     """MSE, NEES and the empirical covariance of known error sequences, per sensor."""
-    st = monitoring.ErrorStats(3, 2)
+    st = reporting.ErrorStats(3, 2)
     assert np.isnan(st.mse).all()
     P = np.diag([1.0, 4.0])
     both = np.stack([P, P])
@@ -275,7 +276,7 @@ def test_error_stats():
 
 def test_rate_meter():
     """Events per second over the window."""
-    r = monitoring.RateMeter(window=1.0)
+    r = reporting.RateMeter(window=1.0)
     assert r.rate(0.0) == 0.0
     for t in np.arange(0.0, 2.0, 0.1):
         r.tick(float(t))
@@ -285,14 +286,17 @@ def test_rate_meter():
 
 def test_verdict_levels():
     """ERROR for silent or inconsistent, WARN for degraded or overconfident, else OK."""
-    assert monitoring.verdict(True, None, 1e-6, False, {})[0] == codec.ERROR
-    level, text = monitoring.verdict(False, 1e-3, 1e-6, False, {})
+    assert reporting.verdict(silent='no estimate', sigma_f_rtol=1e-6)[0] == codec.ERROR
+    level, text = reporting.verdict(sigma_f_error=1e-3, sigma_f_rtol=1e-6)
     assert level == codec.ERROR and 'inconsistent' in text
-    assert monitoring.verdict(False, float('nan'), 1e-6, False, {})[0] == codec.ERROR
-    level, text = monitoring.verdict(False, 1e-12, 1e-6, False, {'dropped': 2})
+    assert reporting.verdict(sigma_f_error=float('nan'), sigma_f_rtol=1e-6)[0] == codec.ERROR
+    level, text = reporting.verdict(sigma_f_error=1e-12, sigma_f_rtol=1e-6,
+                                     faults={'dropped': 2})
     assert level == codec.WARN and 'dropped=2' in text
-    assert monitoring.verdict(False, 0.0, 1e-6, True, {})[0] == codec.WARN
-    assert monitoring.verdict(False, 0.0, 1e-6, False, {}, 'Sigma <= Sigma^f') == (
+    assert reporting.verdict(sigma_f_error=0.0, sigma_f_rtol=1e-6,
+                              overconfident=True)[0] == codec.WARN
+    assert reporting.verdict(sigma_f_error=0.0, sigma_f_rtol=1e-6,
+                              relation='Sigma <= Sigma^f') == (
         codec.OK, 'ok (Sigma <= Sigma^f)')
     assert set(codec.FAULT_COUNTERS) == set(codec.COUNTER_NAMES) - {'rounds', 'future'}
 
@@ -393,14 +397,14 @@ def test_rejoin_starts_from_a_neighbour_estimate():
 
 def test_covariance_watch_reports_growth_of_an_undetectable_model():
     """Growth beyond twice the minimum trace is reported when the model says it never stops."""
-    w = monitoring.CovarianceWatch(2.0, unseen=(1.0,), name='P')
+    w = health.CovarianceWatch(2.0, unseen=(1.0,), name='P')
     assert w.check(np.eye(2)) == (0, '')
     bits, text = w.check(3 * np.eye(2))
     assert bits == 8 and 'growing without bound' in text and codec.health_text(bits) == (
         'growing without bound')
-    assert monitoring.CovarianceWatch(2.0).check(3 * np.eye(2))[0] == 0
-    assert monitoring.CovarianceWatch(2.0).check(np.array([[1.0, np.nan], [0.0, 1.0]]))[0] & 1
-    assert monitoring.verdict(False, 0.0, 1e-6, False, {}, health='P: x')[0] == codec.ERROR
+    assert health.CovarianceWatch(2.0).check(3 * np.eye(2))[0] == 0
+    assert health.CovarianceWatch(2.0).check(np.array([[1.0, np.nan], [0.0, 1.0]]))[0] & 1
+    assert reporting.verdict(sigma_f_error=0.0, sigma_f_rtol=1e-6, health='P: x')[0] == codec.ERROR
 
 
 def test_step_collector_and_assembler_skip_absent_sensors():

@@ -20,12 +20,16 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
+from rclpy.task import Future
 
 from ..core.errors import ScenarioError
+from ..core.scenario import load_scenario
+from ..protocol.startup import EndpointBarrier
 
 # Filter traffic: nothing may be lost (KEEP_LAST drops unacknowledged samples under bursts,
 # KEEP_ALL does not) and a late joiner has no use for old rounds (volatile).
@@ -155,6 +159,72 @@ def start_wait(timeout):
     return StartWait(began=now, reported=now, timeout=float(timeout))
 
 
+class CmdfNode(Node):
+    """
+    What every cmdf_ros node shares: parameters, scenario, start barrier, done and stop.
+
+    A subclass declares its parameters as a dataclass (`declare_params`), fills
+    ``self.barrier`` (an `EndpointBarrier`) and calls `wait_for_start`; `on_start` runs once
+    when the barrier opens (`barrier_ready`, `barrier_missing` are hooks for extra
+    conditions). `stop(code)` ends the spin after the publishers in `flushed` were
+    acknowledged. `run` spins such a node until `done`.
+    """
+
+    def __init__(self, name, params):
+        """Create the node `name`, read the parameters of dataclass `params`, load the scenario."""
+        super().__init__(name, start_parameter_services=False)
+        self.done = Future()
+        self.exit_code = 0
+        self.cfg = declare_params(self, params)
+        self.scenario = load_scenario(self.cfg.scenario)
+        self.barrier = EndpointBarrier()
+        self.flushed = ()
+        self._wait = None
+        self._barrier_timer = None
+
+    @property
+    def started(self):
+        """Tell whether the start barrier has opened."""
+        return self._wait is not None and self._barrier_timer is None
+
+    def wait_for_start(self, timeout):
+        """Check the start barrier every BARRIER_PERIOD until it opens (or `timeout` s pass)."""
+        self._wait = start_wait(timeout)
+        self._barrier_timer = self.create_timer(BARRIER_PERIOD, self._check_barrier)
+
+    def barrier_ready(self):
+        """Tell whether the node may start (hook: every endpoint matched by default)."""
+        return self.barrier.ready()
+
+    def barrier_missing(self):
+        """Return what the start still waits for (hook: the unmatched endpoints)."""
+        return self.barrier.missing()
+
+    def on_start(self, now):
+        """Run once when the barrier opens (hook)."""
+
+    def _check_barrier(self):
+        now = time.monotonic()
+        if self.barrier_ready():
+            self.destroy_timer(self._barrier_timer)
+            self._barrier_timer = None
+            self.get_logger().info(f'ready after {now - self._wait.began:.2f} s')
+            self.on_start(now)
+        elif self._wait.overdue(now):
+            self.get_logger().error('start barrier timed out; unmatched: '
+                                    + ', '.join(self.barrier_missing()))
+            self.stop(1)
+        elif self._wait.report_due(now):
+            self.get_logger().info('waiting for ' + ', '.join(self.barrier_missing()))
+
+    def stop(self, code):
+        """Finish with exit status `code`: let the last samples be acknowledged, end the spin."""
+        self.exit_code = code
+        flush(*self.flushed)
+        if not self.done.done():
+            self.done.set_result(code)
+
+
 def flush(*publishers, seconds=2.0):
     """Wait (bounded) until every matched reader acknowledged what the publishers sent."""
     for pub in publishers:
@@ -194,6 +264,28 @@ def _exit_watchdog(prog, node):
     threading.Thread(target=watch, name='exit-watchdog', daemon=True).start()
 
 
+class _Group:
+    """The nodes of one process, done when all are; its exit code is the largest."""
+
+    def __init__(self, nodes):
+        self.nodes = nodes
+
+    @property
+    def exit_code(self):
+        return max((node.exit_code for node in self.nodes), default=0)
+
+    def arm(self, prog):
+        """Start the exit watchdog as soon as the last node is done (even mid-spin)."""
+        armed = []
+
+        def on_done(_):
+            if not armed and all(node.done.done() for node in self.nodes):
+                armed.append(True)
+                _exit_watchdog(prog, self)
+        for node in self.nodes:
+            node.done.add_done_callback(on_done)
+
+
 def run(node_class, prog, args=None):
     """
     Run one node until it is done, Ctrl-C or shutdown; return the exit status.
@@ -202,28 +294,44 @@ def run(node_class, prog, args=None):
     finished its work) and an `exit_code`. A bad scenario or parameter gives
     '<prog>: error: <field>: <problem>' on stderr and status 2.
     """
+    return run_nodes(lambda: [node_class()], prog, args)
+
+
+def run_nodes(make_nodes, prog, args=None):
+    """
+    Run the nodes `make_nodes()` returns in one executor until all are done; return the status.
+
+    The largest exit status of the nodes; 2 with one line for a bad scenario or parameter.
+    Once every node is done the exit watchdog makes sure the process ends.
+    """
     try:
         rclpy.init(args=args)
     except Exception as err:  # noqa: B902 - rcl argument errors have no public class
         print(f'{prog}: error: {_one_line(err)}', file=sys.stderr)
         return 2
-    node = None
+    nodes = []
+    group = _Group(nodes)
     try:
-        node = node_class()
-        node.done.add_done_callback(lambda _: _exit_watchdog(prog, node))
+        for node in make_nodes():
+            nodes.append(node)
+        group.arm(prog)
         executor = make_executor()
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         # In rclpy 7.1 EventsExecutor.spin_until_future_complete without a timeout never runs
         # timers and busy-waits; with a timeout it returns as soon as the future is done.
-        while rclpy.ok() and not node.done.done():
-            executor.spin_until_future_complete(node.done, timeout_sec=1.0)
-        return node.exit_code
+        while rclpy.ok():
+            pending = [node for node in nodes if not node.done.done()]
+            if not pending:
+                break
+            executor.spin_until_future_complete(pending[0].done, timeout_sec=1.0)
+        return group.exit_code
     except (ScenarioError, ParamError, ParameterException) as err:
         print(f'{prog}: error: {_one_line(err)}', file=sys.stderr)
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
-        return 0 if node is None else node.exit_code
+        return group.exit_code
     finally:
-        if node is not None:
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -19,18 +19,14 @@ import os
 import time
 
 import numpy as np
-from rclpy.node import Node
-from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray
 
 from . import common
 from .common import param
 from .. import codec
-from ..protocol.startup import EndpointBarrier
-from ..protocol.startup import ReadyFlags
-from ..protocol.joins import StepCollector
-from ..core.scenario import load_scenario
 from ..core.simulate import Plant
+from ..protocol.joins import StepCollector
+from ..protocol.startup import ReadyFlags
 
 
 @dataclass(frozen=True)
@@ -79,17 +75,13 @@ def _steps_list(text):
             from None
 
 
-class PlantNode(Node):
+class PlantNode(common.CmdfNode):
     """The simulated plant and sensors."""
 
     def __init__(self):
         """Declare parameters, load the scenario, seed the plant, create endpoints."""
-        super().__init__('plant', start_parameter_services=False)
-        self.done = Future()
-        self.exit_code = 0
-        cfg = common.declare_params(self, PlantParams)
-        scenario = load_scenario(cfg.scenario)
-        self.cfg = cfg
+        super().__init__('plant', PlantParams)
+        cfg, scenario = self.cfg, self.scenario
         self.N = N = scenario.N
         self.steps = common.resolve_steps(cfg.steps, scenario)
         if cfg.mode == 'rate' and cfg.rate == 0 and not self.steps:
@@ -108,6 +100,7 @@ class PlantNode(Node):
             Float64MultiArray, common.sensor_topic(i, 'measurement'), qos)
             for i in range(1, N + 1)]
         self.pub_truth = self.create_publisher(Float64MultiArray, common.TRUTH_TOPIC, qos)
+        self.flushed = (self.pub_truth, *self.pubs_meas)
         self.ready = ReadyFlags(range(1, N + 1), monitor=cfg.wait_for_monitor)
         self.sub_ready = self.create_subscription(Float64MultiArray, common.READY_TOPIC,
                                                   self._on_ready, common.LATCHED_READER)
@@ -117,25 +110,22 @@ class PlantNode(Node):
             self.subs_estimate = [self.create_subscription(
                 Float64MultiArray, common.sensor_topic(i, 'estimate'),
                 self._estimate_callback(i), qos, raw=True) for i in range(1, N + 1)]
-        barrier = EndpointBarrier()
+        barrier = self.barrier
         for i, pub in enumerate(self.pubs_meas, start=1):
             barrier.expect(common.sensor_topic(i, 'measurement'), pub.get_subscription_count, 1)
         if cfg.wait_for_monitor:
             barrier.expect(common.TRUTH_TOPIC, self.pub_truth.get_subscription_count, 1)
         for i, sub in enumerate(self.subs_estimate, start=1):
             barrier.expect(common.sensor_topic(i, 'estimate'), sub.get_publisher_count, 1)
-        self._barrier = barrier
-        self._wait = common.start_wait(cfg.ready_timeout)
-        self._barrier_timer = self.create_timer(common.BARRIER_PERIOD, self._check_barrier)
         self._step_timer = None
         self._settle_timer = None
         self.grace = None
         self._next = None
         self._last_publish = None
-        self.started = None
         self.get_logger().info(
             f'plant of {scenario.name}: N={N}, seed={self.seed}, '
             f'steps={self.steps or "unbounded"}, mode={cfg.mode}')
+        self.wait_for_start(cfg.ready_timeout)
 
     # Start ----------------------------------------------------------------------------------
 
@@ -147,38 +137,32 @@ class PlantNode(Node):
             return
         self.ready.add('sensor' if role == codec.ROLE_SENSOR else 'monitor', sender)
 
-    def _check_barrier(self):
-        now = time.monotonic()
-        if self.ready.complete() and self._barrier.ready():
-            self.destroy_timer(self._barrier_timer)
-            self._barrier_timer = None
-            self.get_logger().info(f'network ready after {now - self._wait.began:.2f} s')
-            self.started = now
-            if self.lockstep:
-                if self.cfg.round_deadline > 0:
-                    self.grace = self.cfg.round_deadline / 4
-                    self._settle_timer = self.create_timer(max(0.01, self.grace / 2),
-                                                           self._check_settle)
-                if self.cfg.step_timeout > 0 or self.cfg.estimate_deadline > 0:
-                    periods = [t / 4 for t in (self.cfg.step_timeout,
-                                               self.cfg.estimate_deadline) if t > 0]
-                    self._step_timer = self.create_timer(min([1.0] + periods),
-                                                         self._check_stall)
+    def barrier_ready(self):
+        """Every ready flag in and every own endpoint matched."""
+        return self.ready.complete() and self.barrier.ready()
+
+    def barrier_missing(self):
+        """Return the ready flags and endpoints still missing."""
+        return self.ready.missing() + self.barrier.missing()
+
+    def on_start(self, now):
+        """Publish step 1 (lockstep), start the step timer (rate) or publish every step."""
+        if self.lockstep:
+            if self.cfg.round_deadline > 0:
+                self.grace = self.cfg.round_deadline / 4
+                self._settle_timer = self.create_timer(max(0.01, self.grace / 2),
+                                                       self._check_settle)
+            if self.cfg.step_timeout > 0 or self.cfg.estimate_deadline > 0:
+                periods = [t / 4 for t in (self.cfg.step_timeout,
+                                           self.cfg.estimate_deadline) if t > 0]
+                self._step_timer = self.create_timer(min([1.0] + periods),
+                                                     self._check_stall)
+            self._publish_next()
+        elif self.cfg.rate > 0:
+            self._step_timer = self.create_timer(1.0 / self.cfg.rate, self._publish_next)
+        else:
+            while not self.done.done() and self._held is None:
                 self._publish_next()
-            elif self.cfg.rate > 0:
-                self._step_timer = self.create_timer(1.0 / self.cfg.rate, self._publish_next)
-            else:
-                while not self.done.done() and self._held is None:
-                    self._publish_next()
-            return
-        if self._wait.overdue(now):
-            self.get_logger().error(
-                'start barrier timed out; missing: '
-                + ', '.join(self.ready.missing() + self._barrier.missing()))
-            self._stop(1)
-        elif self._wait.report_due(now):
-            self.get_logger().info(
-                'waiting for ' + ', '.join(self.ready.missing() + self._barrier.missing()))
 
     # Steps ----------------------------------------------------------------------------------
 
@@ -195,7 +179,7 @@ class PlantNode(Node):
     def _publish_next(self):
         if self.steps and self.k >= self.steps:
             if not self.lockstep:
-                self._stop(0)
+                self.stop(0)
             return
         if self._held is None and self.k + 1 in self.hold_steps:
             self._held = (self.k + 1, time.monotonic(), self.create_timer(0.02, self._check_hold))
@@ -210,7 +194,7 @@ class PlantNode(Node):
             # An unstable F (case5 has F = 2) overflows float64 after about 1000 steps.
             self.get_logger().error(f'step {k}: the simulated truth is no longer finite '
                                     '(unstable F); stopping')
-            self._stop(1)
+            self.stop(1)
             return
         for pub, raw in zip(self.pubs_meas + [self.pub_truth], raws):
             pub.publish(raw)
@@ -267,7 +251,7 @@ class PlantNode(Node):
         self.collector.forget_through(self.k)
         if self.steps and self.k >= self.steps:
             self.get_logger().info(f'done: {self.k} steps')
-            self._stop(0)
+            self.stop(0)
         else:
             self._publish_next()
 
@@ -291,13 +275,7 @@ class PlantNode(Node):
             self.get_logger().error(
                 f'step {self.k}: no estimate from sensor(s) {missing} within '
                 f'{self.cfg.step_timeout:g} s')
-            self._stop(1)
-
-    def _stop(self, code):
-        self.exit_code = code
-        common.flush(self.pub_truth, *self.pubs_meas)
-        if not self.done.done():
-            self.done.set_result(code)
+            self.stop(1)
 
 
 def main(args=None):

@@ -19,19 +19,15 @@ import sys
 import time
 
 import numpy as np
-from rclpy.node import Node
-from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray
 
 from . import common
 from .common import param
 from .. import codec
-from ..protocol.consensus import ConsensusDriver
-from ..protocol.monitoring import CovarianceWatch
-from ..protocol.startup import EndpointBarrier
-from ..codec import health_text
 from ..core.cmdf import SensorFilter
-from ..core.scenario import load_scenario
+from ..core.indices import phi_terms
+from ..protocol.consensus import ConsensusDriver
+from ..protocol.health import covariance_watch
 
 MEASUREMENT_WINDOW = 10000
 """A measurement more steps than this ahead of the step running is dropped as foreign."""
@@ -86,20 +82,16 @@ def _kill_at(text, L):
     return out
 
 
-class SensorNode(Node):
+class SensorNode(common.CmdfNode):
     """One CMDF sensor."""
 
     def __init__(self):
         """Declare parameters, load the scenario, create endpoints and the start barrier."""
-        super().__init__('sensor', start_parameter_services=False)
-        self.done = Future()
-        self.exit_code = 0
-        cfg = common.declare_params(self, SensorParams)
-        scenario = load_scenario(cfg.scenario)
+        super().__init__('sensor', SensorParams)
+        cfg, scenario = self.cfg, self.scenario
         if cfg.sensor_id > scenario.N:
             raise common.ParamError('sensor_id', f'must be in 1..{scenario.N} for '
                                     f'{cfg.scenario}, got {cfg.sensor_id}')
-        self.cfg = cfg
         self.sensor_id = i = cfg.sensor_id
         self.L = common.resolve_L(cfg.consensus_rounds, scenario)
         self.steps = common.resolve_steps(cfg.steps, scenario)
@@ -114,8 +106,8 @@ class SensorNode(Node):
         self.driver = ConsensusDriver(self.filter, self.L, self._send_round,
                                       self._send_estimate, deadline=cfg.round_deadline,
                                       rejoin=True, hold=True)
-        self._scenario = scenario
-        self._watch = self._covariance_watch(scenario.with_L(self.L), i)
+        self._watch = covariance_watch(
+            scenario, phi_terms(scenario, self.L).phi_f[i - 1], 'P')
         self._last_good = (self.filter.x.copy(), self.filter.P.copy())
         qos = common.RELIABLE_ALL
         self.pub_round = self.create_publisher(
@@ -124,6 +116,7 @@ class SensorNode(Node):
             Float64MultiArray, common.sensor_topic(i, 'estimate'), qos)
         self.pub_ready = self.create_publisher(Float64MultiArray, common.READY_TOPIC,
                                                common.LATCHED)
+        self.flushed = (self.pub_round, self.pub_estimate)
         # raw=True: the codec checks and cuts the serialized bytes itself, which is several
         # times cheaper than rclpy building a message object with its dims for each sample.
         self.sub_measurement = self.create_subscription(
@@ -134,7 +127,7 @@ class SensorNode(Node):
         self.subs_round = [
             self.create_subscription(Float64MultiArray, common.sensor_topic(j, 'consensus'),
                                      self._round_callback(j), qos, raw=True) for j in links]
-        barrier = EndpointBarrier()
+        barrier = self.barrier
         barrier.expect(common.sensor_topic(i, 'measurement'),
                        self.sub_measurement.get_publisher_count, 1)
         barrier.expect(common.sensor_topic(i, 'estimate'),
@@ -144,7 +137,6 @@ class SensorNode(Node):
                            self.pub_round.get_subscription_count, len(links))
         for j, sub in zip(links, self.subs_round):
             barrier.expect(common.sensor_topic(j, 'consensus'), sub.get_publisher_count, 1)
-        self._barrier = barrier
         # A restarted sensor starts from an in-neighbour's posterior (docs/NETWORK.md, Rejoin):
         # listen to their estimates until it is known whether this is a fresh start.
         self.subs_neighbour_estimate = [
@@ -152,9 +144,7 @@ class SensorNode(Node):
                                      self._neighbour_estimate_callback(j), qos, raw=True)
             for j in self.neighbours]
         self._rejoin_timer = None
-        self._wait = common.start_wait(cfg.ready_timeout)
-        self._barrier_timer = self.create_timer(common.BARRIER_PERIOD, self._check_barrier)
-        self._deadline_timer = None
+        self.wait_for_start(cfg.ready_timeout)
         self._faults_logged = {}
         self.get_logger().info(
             f'sensor {i} of {scenario.name}: N={scenario.N}, n={scenario.n}, L={self.L}, '
@@ -162,27 +152,16 @@ class SensorNode(Node):
 
     # Start ----------------------------------------------------------------------------------
 
-    def _check_barrier(self):
-        now = time.monotonic()
-        if self._barrier.ready():
-            self.destroy_timer(self._barrier_timer)
-            self._barrier_timer = None
-            self.pub_ready.publish(codec.encode_ready(codec.ROLE_SENSOR, self.sensor_id))
-            self.get_logger().info(f'ready after {now - self._wait.began:.2f} s')
-            self.driver.release()
-            self._after_measurement()
-            if self.cfg.round_deadline > 0:
-                # A tenth of the deadline: late by at most that (the monitor's grace for its
-                # evidence, round_deadline / 4, must cover it); cheap next to a round.
-                period = max(0.01, self.cfg.round_deadline / 10)
-                self._deadline_timer = self.create_timer(period, self.driver.check_deadline)
-            return
-        if self._wait.overdue(now):
-            self.get_logger().error('start barrier timed out; unmatched: '
-                                    + ', '.join(self._barrier.missing()))
-            self._stop(1)
-        elif self._wait.report_due(now):
-            self.get_logger().info('waiting for ' + ', '.join(self._barrier.missing()))
+    def on_start(self, now):
+        """Say ready, start the queued steps and the round deadline checks."""
+        self.pub_ready.publish(codec.encode_ready(codec.ROLE_SENSOR, self.sensor_id))
+        self.driver.release()
+        self._after_measurement()
+        if self.cfg.round_deadline > 0:
+            # A tenth of the deadline: late by at most that (the monitor's grace for its
+            # evidence, round_deadline / 4, must cover it); cheap next to a round.
+            period = max(0.01, self.cfg.round_deadline / 10)
+            self.create_timer(period, self.driver.check_deadline)
 
     # Hot path -------------------------------------------------------------------------------
 
@@ -207,17 +186,6 @@ class SensorNode(Node):
         self._after_measurement()
 
     # Rejoin ---------------------------------------------------------------------------------
-
-    @staticmethod
-    def _covariance_watch(scenario, i):
-        from ..core.indices import phi_terms
-        from ..core.steady import unobservable_modes
-        L = scenario.L
-        try:
-            unseen = unobservable_modes(scenario.F, phi_terms(scenario, L).phi_f[i - 1])
-        except (ValueError, np.linalg.LinAlgError):
-            unseen = ()
-        return CovarianceWatch(float(np.trace(scenario.P0)), unseen, name='P')
 
     def _after_measurement(self):
         """Once the first measurement tells a fresh start from a rejoin, act on it."""
@@ -302,7 +270,7 @@ class SensorNode(Node):
         else:
             self._last_good = (np.array(x), np.array(P))
         if health:
-            self.get_logger().error(f'step {step}: {problems or health_text(health)}',
+            self.get_logger().error(f'step {step}: {problems or codec.health_text(health)}',
                                     throttle_duration_sec=5.0)
         rejoin = driver.rejoined if (driver.rejoined is not None
                                      and step == driver.rejoined[1] + 1) else (0, 0)
@@ -319,18 +287,11 @@ class SensorNode(Node):
             faults = self.driver.counters.faults()
             self.get_logger().info(f'done after step {step}'
                                    + (f'; faults {faults}' if faults else ''))
-            self._stop(0)
+            self.stop(0)
 
     def _malformed(self, err):
         self.driver.counters.inc('malformed')
         self.get_logger().warning(str(err), throttle_duration_sec=5.0)
-
-    def _stop(self, code):
-        """Finish: let the last samples be acknowledged, then end the spin."""
-        self.exit_code = code
-        common.flush(self.pub_round, self.pub_estimate)
-        if not self.done.done():
-            self.done.set_result(code)
 
 
 def main(args=None):

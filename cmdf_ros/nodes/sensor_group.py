@@ -102,44 +102,19 @@ def main(args=None):
         print(f'{PROG}: error: {err}', file=sys.stderr)
         return 2
 
-    import rclpy
-    from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
 
     from . import common
     from .sensor import SensorNode
-    from ..core.errors import ScenarioError
 
-    try:
-        rclpy.init(args=[sys.argv[0]] + ros)
-    except Exception as err:  # noqa: B902 - rcl argument errors have no public class
-        print(f'{PROG}: error: {common._one_line(err)}', file=sys.stderr)
-        return 2
     cls = _group_node_class(SensorNode, Node)
-    nodes = []
-    try:
+
+    def make_nodes():
         _check_ids(ids, Node)
         for i in ids:
-            nodes.append(cls(i))
-        executor = common.make_executor()
-        for node in nodes:
-            executor.add_node(node)
-        while rclpy.ok():
-            pending = [node for node in nodes if not node.done.done()]
-            if not pending:
-                break
-            executor.spin_until_future_complete(pending[0].done, timeout_sec=1.0)
-        return max(node.exit_code for node in nodes)
-    except (ScenarioError, common.ParamError, ParameterException) as err:
-        print(f'{PROG}: error: {common._one_line(err)}', file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return max((node.exit_code for node in nodes), default=0)
-    finally:
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
+            yield cls(i)
+
+    return common.run_nodes(make_nodes, PROG, [sys.argv[0]] + ros)
 
 
 if __name__ == '__main__':

@@ -50,14 +50,17 @@ class StepCollector:
         self._seen = {}
         self._without = {}        # step -> ids some reporter went without
         self._evidence = _Evidence()
-        self.absent = set()       # ids not waited for (silent past the estimate deadline)
+        # id -> None: not waited for (silent past the deadline) until it reports again; the
+        # same meaning as `absent` of StepAssembler and ConsensusDriver, where a value can
+        # also be the step from which the id is waited for again.
+        self.absent = {}
 
     def add(self, step, sender, went_without=()):
         """Record `sender` at `step`; return True exactly when this completes the step."""
         if sender not in self.ids:
             return False
         # Any estimate brings an absent sensor back: it is waited for again.
-        self.absent.discard(sender)
+        self.absent.pop(sender, None)
         got = self._seen.setdefault(step, set())
         if sender in got:
             return False
@@ -73,7 +76,7 @@ class StepCollector:
         Returns the ids marked absent (empty when there is no evidence yet, or not for long
         enough, or nobody is missing).
         """
-        missing = self.ids - self.absent - self._seen.get(step, set())
+        missing = self.ids - self.absent.keys() - self._seen.get(step, set())
         accounted = bool(missing) and missing <= self._without.get(step, set())
         if not self._evidence.held(step, accounted, now, grace):
             return set()
@@ -83,12 +86,12 @@ class StepCollector:
     def mark_absent(self, ids):
         """Stop waiting for `ids` until they report again; return True if `ids` was not empty."""
         ids = set(ids) & self.ids
-        self.absent |= ids
+        self.absent.update(dict.fromkeys(ids))
         return bool(ids)
 
     def complete(self, step):
         """Tell whether every id that is not absent has reported `step`."""
-        return (self.ids - self.absent).issubset(self._seen.get(step, ()))
+        return (self.ids - self.absent.keys()).issubset(self._seen.get(step, ()))
 
     def missing(self, step):
         """Return the ids (absent ones included) that have not reported `step`, ascending."""

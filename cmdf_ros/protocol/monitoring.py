@@ -1,176 +1,386 @@
-"""What the monitor reports: error statistics, rates, verdicts, numerical health."""
+"""
+The monitor's logic without ROS: `MonitorCore` turns decoded estimates into the indices.
 
-from collections import deque
+Per step k it joins the truth (optional) and every sensor's estimate (`joins.StepAssembler`),
+advances Sigma, Sigma^f and Sigma^t of all sensors with core.indices.index_step for the fusion
+coefficients the sensors report, checks each reported Sigma^f against the analytic one, keeps
+the error statistics, and hands back a `StepResult` per step: the indices, the statistics,
+the levels and the record row. `statuses` gives what /diagnostics shows. The node only decodes,
+feeds this class and publishes what it returns; the tests drive it directly.
+"""
+
+from dataclasses import dataclass
+from dataclasses import field
+import time
 
 import numpy as np
 
-from ..codec import ERROR
-from ..codec import OK
-from ..codec import WARN
+from . import record
+from .health import covariance_watch
+from .joins import StepAssembler
+from .reporting import ErrorStats
+from .reporting import RateMeter
+from .reporting import verdict
+from ..codec import COUNTER_NAMES
+from ..codec import Estimate
+from ..codec import FAULT_COUNTERS
+from ..codec import health_text
+from ..codec import STATS_NAMES
+from ..core import indices
+
+INDEX_KEYS = ('sigma', 'sigma_f', 'sigma_t')
+
+HISTORY = 256
+"""Steps of indices kept (and late estimates per sensor): how far back a catch-up can reach."""
 
 
-class ErrorStats:
+def fault_counts(counters):
+    """Return the fault counters of a counters dict that are not zero."""
+    return {c: counters[c] for c in FAULT_COUNTERS if counters.get(c)}
+
+
+@dataclass
+class SensorState:
+    """What the monitor knows of one sensor (one record instead of parallel dicts)."""
+
+    id: int
+    rate: RateMeter = field(default_factory=RateMeter)
+    counters: dict = field(default_factory=lambda: dict.fromkeys(COUNTER_NAMES, 0))
+    last_seen: float = 0.0
+    fault_moved: float = 0.0        # when its fault counters last changed
+    silent: str = ''                # '' or why it counts as silent
+    health: str = ''                # '' or its numerical problems
+    level: int = -1                 # as last published on /diagnostics
+    indexed: int = 0                # last step whose indices follow from its own estimate
+    late_count: int = 0             # estimates that came after their step was handed out
+    late: dict = field(default_factory=dict)    # step -> such an estimate, kept for catch-up
+    step: int = 0                   # step of `indices`
+    indices: tuple = None           # (sigma, sigma_f, sigma_t) of `step`
+    overconfident: bool = False
+    sigma_f_rel_err: float = None
+    max_sigma_f_rel_err: float = float('nan')
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One handed-out step: the indices (N, n, n), statistics (N,) per name, record row."""
+
+    k: int
+    sigma: np.ndarray
+    sigma_f: np.ndarray
+    sigma_t: np.ndarray
+    stats: dict                     # name of codec.STATS_NAMES -> (N,) array
+    present: tuple                  # ids that reported the step
+    row: dict = None                # the record line, when recording
+    worse: bool = False             # some sensor's level rose: publish /diagnostics now
+
+
+@dataclass(frozen=True)
+class Status:
+    """One sensor's /diagnostics entry; `level` None means STALE (no step yet)."""
+
+    id: int
+    level: int
+    message: str
+    values: dict
+
+
+class MonitorCore:
     """
-    Running error statistics of N sensors at once: MSE, NEES and empirical error covariance.
+    The monitor of one network: feed it decoded messages, get back handed-out steps.
 
-    Batched over the sensors so that the monitor pays one numpy call per step, not N.
+    `scenario` carries the L the sensors run; `steps` (0 = no end) is when it is `finished`;
+    ``grace`` is the time a step missing only sensors its neighbours went without waits
+    (the evidence rule); ``silence_timeout`` the fallback for a step missing a sensor without
+    such evidence. ``record`` makes every `StepResult` carry its record row (``source`` is the
+    scenario file named in it). ``log(level, text)`` receives 'info' and 'warning' lines.
     """
 
-    def __init__(self, N, n):
-        """Start empty for N sensors of state size n."""
-        self.count = np.zeros(N, dtype=int)
-        self._sum_sq = np.zeros(N)
-        self._sum_nees = np.zeros(N)
-        self._sum_nees_t = np.zeros(N)
-        self._outer = np.zeros((N, n, n))
+    def __init__(self, scenario, steps=0, *, sigma_f_rtol=1e-6, silence_timeout=5.0,
+                 grace=1.25, fault_hold=10.0, record=False, source='', log=None,
+                 wall=time.time):
+        """Start before step 1, every index at P0."""
+        self.scenario = scenario
+        self.N, self.n, self.L = scenario.N, scenario.n, scenario.L
+        self.steps = int(steps)
+        self.sigma_f_rtol = sigma_f_rtol
+        self.silence_timeout = silence_timeout
+        self.grace = grace
+        self.fault_hold = fault_hold
+        self.record = record
+        self.source = source
+        self._log = log or (lambda level, text: None)
+        self._wall = wall
+        self.ids = tuple(range(1, self.N + 1))
+        self.terms = indices.phi_terms(scenario)
+        self.sensors = {i: SensorState(i) for i in self.ids}
+        self.watches = [covariance_watch(scenario, self.terms.phi_f[a], 'Sigma^f')
+                        for a in range(self.N)]
+        start = np.broadcast_to(scenario.P0, (self.N, self.n, self.n))
+        self.state = {key: start.copy() for key in INDEX_KEYS}
+        self.history = {0: self.state}
+        self.assembler = StepAssembler(self.ids, left_out=Estimate.went_without)
+        self.stats = ErrorStats(self.N, self.n)
+        self.k = 0
+        self.finished = False
 
-    def add(self, index, errors, sigma_f, sigma_t):
+    def start(self, now):
+        """Count silence from `now`, when the start barrier opened."""
+        for s in self.sensors.values():
+            s.last_seen = now
+
+    # Input ------------------------------------------------------------------------------
+
+    def add_truth(self, truth, now):
+        """Take the plant's truth of a step; return the steps it completes."""
+        if self.assembler.add_truth(truth.step, truth, now) != 'ok':
+            return []
+        return self.process(now)
+
+    def add_estimate(self, est, now):
+        """Take a decoded estimate (codec.Estimate); return the steps it completes."""
+        s = self.sensors[est.sender]
+        s.rate.tick(now)
+        s.last_seen = now
+        s.silent = ''
+        if fault_counts(est.counters) != fault_counts(s.counters):
+            s.fault_moved = now
+        s.counters = est.counters
+        status = self.assembler.add_estimate(est.step, est.sender, est, now)
+        if status == 'stale':
+            s.late_count += 1
+            if est.sender in self.assembler.absent and len(s.late) < HISTORY:
+                # A sensor coming back (e.g. rejoining) after its steps were handed out: its
+                # coefficient rows carry its indices to the next step it makes.
+                s.late[est.step] = est
+            return []
+        return self.process(now) if status == 'ok' else []
+
+    def on_timer(self, now):
+        """Run the periodic check: overdue steps out, and all silent when nobody reports."""
+        out = self.process(now, timeout=self.silence_timeout)
+        # No estimate starts a step's clock when no sensor reports at all: the truth waits.
+        waiting = self.assembler.has_truth(self.assembler.next_step)
+        newest = max(s.last_seen for s in self.sensors.values())
+        if waiting and now - newest > self.silence_timeout:
+            for s in self.sensors.values():
+                s.silent = f'no sensor has reported for {self.silence_timeout:g} s'
+        return out
+
+    def settle(self, now):
+        """Hand out a step settled on the neighbours' evidence once its grace has passed."""
+        return self.process(now) if self.assembler.settling() else []
+
+    def process(self, now, timeout=None):
+        """Return the steps ready at `now`, in order, up to the last step."""
+        timeout = self.silence_timeout if self.silence_timeout > 0 else timeout
+        out = []
+        if self.finished:
+            return out
+        for k, truth, ests in self.assembler.pop_ready(now, timeout, self.grace):
+            out.append(self._step(k, truth, ests, now))
+            if self.steps and k >= self.steps:
+                self.finished = True
+                break
+        return out
+
+    # One step -----------------------------------------------------------------------------
+
+    def _terms(self, ests):
+        """Return the Phi terms of the fusion coefficients the sensors report for this step."""
+        WL = self.terms.WL
+        C = WL.copy()
+        for i, est in ests.items():
+            if est.coefficients is not None and est.coefficients.any():   # zeros: unknown
+                C[i - 1] = est.coefficients
+        # In normal operation C is W^L to rounding: the cached terms (exactly index_recursion).
+        if np.abs(C - WL).max() <= 1e-12:
+            return self.terms
+        return indices.phi_terms_from_coefficients(self.scenario, C, self.L)
+
+    def _start_from(self, cur, a, source):
+        """Set sensor a's indices in `cur` to those of `source` (0: P0), as a rejoin does."""
+        for key in INDEX_KEYS:
+            mat = cur[key].copy()
+            mat[a] = mat[source - 1] if source else self.scenario.P0
+            cur[key] = mat
+
+    def _rejoins(self, k, ests):
+        for i, est in ests.items():
+            source, since = est.rejoin
+            if since:
+                self._start_from(self.state, i - 1, source)
+                self._log('info', f'step {k}: sensor {i} rejoined from '
+                          + (f"sensor {source}'s estimate of step {since}" if source else
+                             f'x0, P0 at step {since} (indices assume P0: not exact)'))
+
+    def _catch_up(self, k, i):
         """
-        Add one step's errors e = x - x_hat of the sensors at 0-based `index` (M,).
+        Carry sensor i's indices over steps it reported too late for.
 
-        errors (M, n), sigma_f and sigma_t (M, n, n); returns the squared norms |e|^2 (M,).
+        After a rejoin: from its rejoin source's indices at the rejoin step s, through k - 1,
+        with the coefficient rows of its late estimates (W^L where one is missing; exact when
+        every late estimate came). Otherwise (a sensor that was slow, not dead, when the step
+        was settled without it): from its own indices at the last step the monitor has, when
+        a late estimate came for every step in between (else they stay frozen, and it says so).
         """
-        index = np.asarray(index, dtype=int)
-        e = np.asarray(errors, dtype=float)
-        sq = np.einsum('ma,ma->m', e, e)
-        nees = np.einsum('ma,ma->m', e, np.linalg.solve(sigma_f, e[..., None])[..., 0])
-        nees_t = np.einsum('ma,ma->m', e, np.linalg.solve(sigma_t, e[..., None])[..., 0])
-        self.count[index] += 1
-        self._sum_sq[index] += sq
-        self._sum_nees[index] += nees
-        self._sum_nees_t[index] += nees_t
-        self._outer[index] += np.einsum('ma,mb->mab', e, e)
-        return sq
+        s = self.sensors[i]
+        late, s.late = s.late, {}
+        starts = [(t, e.rejoin) for t, e in late.items() if e.rejoin[1] and t < k]
+        a = i - 1
+        if starts:
+            t0, (source, since) = max(starts)
+        else:
+            source, since = None, s.indexed
+            if not all(t in late for t in range(since + 1, k)):
+                self._log('warning', f'step {k}: sensor {i} is back after steps {since + 1}..'
+                          f'{k - 1} without an estimate of each: its indices stay those of '
+                          f'step {since}')
+                return late
+        base = self.history.get(since)
+        if base is None:
+            return late
+        cur = {key: base[key].copy() for key in INDEX_KEYS}
+        if source is not None:
+            self._start_from(cur, a, source)
+        for t in range(since + 1, k):
+            C = self.terms.WL.copy()
+            if t in late and late[t].coefficients.any():
+                C[a] = late[t].coefficients
+            res = indices.index_step(self.scenario,
+                                     indices.phi_terms_from_coefficients(self.scenario, C),
+                                     cur['sigma'], cur['sigma_f'], cur['sigma_t'])
+            # Each sensor's recursion is its own: only sensor a moves on.
+            for key in INDEX_KEYS:
+                cur[key][a] = res[key][a]
+        for key in INDEX_KEYS:
+            mat = self.state[key].copy()
+            mat[a] = cur[key][a]
+            self.state[key] = mat
+        s.indexed = k - 1
+        if source is None:
+            self._log('info', f'step {k}: sensor {i} late for steps {since + 1}..{k - 1}; '
+                      'indices carried over them')
+        else:
+            self._log('info', f'step {k}: sensor {i} rejoined at step {t0} from '
+                      + (f'sensor {source}' if source else 'x0, P0')
+                      + f'; indices carried over steps {since + 1}..{k - 1}')
+        return late
 
-    def _mean(self, total):
-        with np.errstate(invalid='ignore', divide='ignore'):
-            return np.where(self.count > 0, total / np.maximum(self.count, 1), np.nan)
+    def _advance(self, ests):
+        """Return the indices of this step; a sensor absent or not finite keeps its last."""
+        old = self.state
+        res = indices.index_step(self.scenario, self._terms(ests), old['sigma'],
+                                 old['sigma_f'], old['sigma_t'])
+        new = {key: res[key] for key in INDEX_KEYS}
+        frozen = [a for a in range(self.N) if a + 1 not in ests]
+        if frozen:
+            new = {key: new[key].copy() for key in INDEX_KEYS}
+            for key in INDEX_KEYS:
+                new[key][frozen] = old[key][frozen]
+        for a in range(self.N):
+            if a in frozen:
+                continue
+            s = self.sensors[a + 1]
+            _, text = self.watches[a].check(new['sigma_f'][a])
+            est = ests.get(a + 1)
+            if est is not None and est.health:
+                text = '; '.join(t for t in (text, f'the sensor reports P '
+                                             f'{health_text(est.health)}') if t)
+            s.health = text
+            if not all(np.isfinite(new[key][a]).all() for key in INDEX_KEYS):
+                # Never NaN in the record: a non-finite index keeps its last value.
+                for key in INDEX_KEYS:
+                    new[key][a] = old[key][a]
+                s.health = text or 'an index is not finite (frozen)'
+        return new
 
-    @property
-    def mse(self):
-        """Return the mean |e|^2 of each sensor over its steps so far (NaN before the first)."""
-        return self._mean(self._sum_sq)
+    def _step(self, k, truth, ests, now):
+        caught = {i: self._catch_up(k, i) for i in ests if self.sensors[i].late}
+        # Only needed to say why a sensor is missing; nobody is, in normal operation.
+        dropped_by = self.assembler.went_without(ests) if len(ests) < self.N else set()
+        self._rejoins(k, ests)
+        self.state = new = self._advance(ests)
+        self.history[k] = new
+        self.history.pop(k - HISTORY, None)
+        self.k = k
+        sigma, sigma_f, sigma_t = (new[key] for key in INDEX_KEYS)
+        overconfident = ~np.isin(indices.loewner(sigma_t, sigma_f), ('<=', '='))
+        # Every sensor at once: one numpy call per quantity, not one per sensor.
+        present = tuple(i for i in self.ids if i in ests)
+        rel_err = np.full(self.N, np.nan)
+        sq = np.full(self.N, np.nan)
+        if present:
+            idx = np.array(present) - 1
+            reported = np.stack([ests[i].sigma_f for i in present])
+            analytic = sigma_f[idx]
+            rel_err[idx] = np.sqrt(((reported - analytic) ** 2).sum(axis=(1, 2))
+                                   / (analytic ** 2).sum(axis=(1, 2)))
+            if truth is not None:
+                xs = np.stack([ests[i].x for i in present])
+                sq[idx] = self.stats.add(idx, truth.x - xs, reported, sigma_t[idx])
+        levels = np.zeros(self.N, dtype=int)
+        worse = False
+        for i in self.ids:
+            a, s = i - 1, self.sensors[i]
+            s.step, s.indices = k, (sigma[a], sigma_f[a], sigma_t[a])
+            s.overconfident = bool(overconfident[a])
+            if i not in ests:
+                s.silent = s.silent or (
+                    f'no estimate of step {k}; its neighbours went on without it (round '
+                    'deadline)' if i in dropped_by else f'no estimate of step {k} within the '
+                    'timeout')
+            else:
+                s.indexed = k
+                s.sigma_f_rel_err = float(rel_err[a])
+                s.max_sigma_f_rel_err = np.fmax(s.max_sigma_f_rel_err, rel_err[a])
+            levels[a] = self._verdict(s, now)[0]
+            worse = worse or levels[a] > s.level
+        stats = dict(zip(STATS_NAMES, (rel_err, sq, self.stats.mse, self.stats.nees,
+                                       self.stats.nees_t, levels)))
+        row = None
+        if self.record:
+            health = {i: s.health for i, s in self.sensors.items() if s.health}
+            row = record.step_row(k, self._wall(), truth, ests, new, stats, health, caught)
+            if k == 1:
+                row['run'] = {'scenario': self.source, 'name': self.scenario.name,
+                              'N': self.N, 'n': self.n, 'L': self.L, 'steps': self.steps}
+        return StepResult(k, sigma, sigma_f, sigma_t, stats, present, row, worse)
 
-    @property
-    def nees(self):
-        """Return the mean NEES e^T (Sigma^f)^-1 e (n for a consistent filter), per sensor."""
-        return self._mean(self._sum_nees)
+    # Diagnostics --------------------------------------------------------------------------
 
-    @property
-    def nees_t(self):
-        """Return the mean e^T (Sigma^t)^-1 e (n when Sigma^t is the true error covariance)."""
-        return self._mean(self._sum_nees_t)
+    def recent_faults(self, s, now):
+        """Return a sensor's non-zero fault counters if they moved within fault_hold s."""
+        if self.fault_hold and now - s.fault_moved > self.fault_hold:
+            return {}
+        return fault_counts(s.counters)
 
-    @property
-    def empirical(self):
-        """Return the time-averaged e e^T of each sensor (N, n, n)."""
-        return self._mean(self._outer.reshape(len(self.count), -1).T).T.reshape(
-            self._outer.shape)
+    def _verdict(self, s, now, relation=''):
+        return verdict(silent=s.silent, sigma_f_error=s.sigma_f_rel_err,
+                       sigma_f_rtol=self.sigma_f_rtol, overconfident=s.overconfident,
+                       faults=self.recent_faults(s, now), relation=relation, health=s.health)
 
-
-class RateMeter:
-    """Events per second over a sliding window."""
-
-    def __init__(self, window=2.0):
-        """Average over the last `window` seconds."""
-        self.window = float(window)
-        self._times = deque()
-
-    def tick(self, now):
-        """Record one event at time `now`."""
-        self._times.append(now)
-        self._trim(now)
-
-    def _trim(self, now):
-        while self._times and now - self._times[0] > self.window:
-            self._times.popleft()
-
-    def rate(self, now):
-        """Return the events per second in the window ending at `now`."""
-        self._trim(now)
-        if len(self._times) < 2:
-            return 0.0
-        span = max(now - self._times[0], 1e-9)
-        return (len(self._times) - 1) / span
-
-
-def verdict(silent, sigma_f_error, sigma_f_rtol, overconfident, faults, relation='',
-            health=''):
-    """
-    Return (level, message) of one sensor for /diagnostics.
-
-    ERROR when silent (`silent` True, or a string saying why), numerically unhealthy
-    (`health`: the problems found in its covariance or its indices) or when its reported
-    Sigma^f differs from the analytic one by more than `sigma_f_rtol` (a consensus fault);
-    WARN when the filter is overconfident (Sigma^t is not <= Sigma^f) or degraded (protocol
-    fault counters not zero); else OK.
-    """
-    if silent:
-        return ERROR, 'silent: ' + (silent if isinstance(silent, str)
-                                    else 'no estimate within the timeout')
-    if health:
-        return ERROR, f'numerical: {health}'
-    if sigma_f_error is not None and not sigma_f_error <= sigma_f_rtol:
-        return ERROR, (f'inconsistent: reported Sigma^f differs from the analytic one by '
-                       f'{sigma_f_error:.3g} (relative, tolerance {sigma_f_rtol:g})')
-    if faults:
-        shown = ', '.join(f'{k}={v}' for k, v in sorted(faults.items()))
-        return WARN, f'degraded: {shown}'
-    if overconfident:
-        return WARN, f'overconfident: Sigma^t is not <= Sigma^f ({relation})'
-    return OK, f'ok ({relation})' if relation else 'ok'
-
-
-GROWTH_FACTOR = 2.0
-"""
-With an undetectable nominal model, Tr(P) above this factor times its smallest value so far
-counts as growing without bound (the model says it will never stop).
-"""
-
-
-_HEALTH_KEYS = (('NaN', 1), ('square', 1), ('symmetry', 2), ('positive definite', 4),
-                ('without bound', 8))
-
-
-class CovarianceWatch:
-    """
-    The numerical health of one covariance sequence (a sensor's P, or one analytic index).
-
-    Each step `check` runs core.health.check_covariance (finite, symmetric, positive
-    definite, Tr(P) / `reference_trace` below core.health.GROWTH_LIMIT) and, when the nominal
-    model is known to be undetectable (`unseen`: the unseen unstable modes of F, from
-    core.steady.unobservable_modes), reports growth as soon as Tr(P) exceeds `GROWTH_FACTOR`
-    times its minimum so far: such a covariance never stops growing, and waiting for the
-    absolute limit would take thousands of steps.
-    """
-
-    def __init__(self, reference_trace, unseen=(), name='P'):
-        """Watch a covariance whose scale is `reference_trace` (e.g. Tr(P0))."""
-        self.reference_trace = float(reference_trace)
-        self.unseen = tuple(unseen)
-        self.name = name
-        self.min_trace = float('inf')
-
-    def check(self, P):
-        """Return (bits, text) for P: 0 and '' when healthy."""
-        from ..core.health import check_covariance
-
-        h = check_covariance(P, reference_trace=self.reference_trace, name=self.name)
-        bits = 0
-        problems = list(h.problems)
-        for text in problems:
-            for key, bit in _HEALTH_KEYS:
-                if key in text:
-                    bits |= bit
-        if bits & 1:
-            return bits, '; '.join(problems)
-        trace = float(np.trace(P))
-        self.min_trace = min(self.min_trace, trace)
-        if (self.unseen and not bits & 8 and trace > GROWTH_FACTOR * self.min_trace):
-            shown = ', '.join(f'{m.real:g}' if abs(m.imag) < 1e-12 else f'{m:g}'
-                              for m in self.unseen)
-            problems.append(f'{self.name}: growing without bound (trace {trace:.4g}, '
-                            f'{trace / self.min_trace:.3g} times its minimum; mode {shown} '
-                            'of F is not seen by the fused measurements: Assumption 4 fails)')
-            bits |= 8
-        return bits, '; '.join(problems)
+    def statuses(self, now, started=True):
+        """Return every sensor's `Status` for /diagnostics, and note the levels published."""
+        out = []
+        for i in self.ids:
+            s = self.sensors[i]
+            if s.indices is not None:
+                level, message = self._verdict(s, now, indices.relation(*s.indices))
+                s.level = level
+            else:
+                level = None
+                message = 'waiting for the first step' if started else \
+                    'waiting for the start barrier'
+            values = {'step': s.step, 'rate_steps_per_s': s.rate.rate(now),
+                      'late_estimates': s.late_count,
+                      'sigma_f_rel_err': (float('nan') if s.sigma_f_rel_err is None
+                                          else s.sigma_f_rel_err),
+                      'max_sigma_f_rel_err': float(s.max_sigma_f_rel_err),
+                      'mse': self.stats.mse[i - 1], 'nees': self.stats.nees[i - 1],
+                      'nees_t': self.stats.nees_t[i - 1]}
+            for key, mat in zip(INDEX_KEYS, s.indices or (None,) * 3):
+                values[f'trace_{key}'] = float('nan') if mat is None else float(np.trace(mat))
+            values.update(s.counters)
+            out.append(Status(i, level, message, values))
+        return out

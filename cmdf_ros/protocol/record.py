@@ -48,6 +48,42 @@ class RecordWriter:
             self._file = None
 
 
+def estimate_row(est):
+    """Return a decoded estimate (codec.Estimate) as its record entry."""
+    return {'x': est.x.tolist(), 'sigma_f': est.sigma_f.tolist(), 'stamp': est.stamp,
+            'counters': est.counters, 'coefficients': est.coefficients.tolist(),
+            'rejoin': list(est.rejoin), 'health': est.health, 'missed': est.missed.tolist()}
+
+
+def step_row(k, stamp, truth, estimates, indices, stats, health=None, late=None):
+    """
+    Return the record line of step k.
+
+    `truth` a codec.Truth or None; `estimates` {id: codec.Estimate} of the sensors that
+    reported; `indices` {'sigma', 'sigma_f', 'sigma_t': (N, n, n)}; `stats` {name: (N,)};
+    `health` {id: text} of the sensors with a numerical problem; `late` {id: {step:
+    codec.Estimate}} of the estimates that came after their steps were handed out.
+    """
+    ids = range(1, len(next(iter(stats.values()))) + 1)
+    row = {'k': k, 'stamp': stamp,
+           'truth': None if truth is None else truth.x.tolist(),
+           'measurements': {} if truth is None else
+           {str(i): y.tolist() for i, y in zip(ids, truth.ys)},
+           'estimates': {str(i): estimate_row(est) for i, est in sorted(estimates.items())},
+           'indices': {str(i): {key: mats[i - 1].tolist() for key, mats in indices.items()}
+                       for i in ids},
+           'stats': {str(i): {name: plain(float(v[i - 1])) for name, v in stats.items()}
+                     for i in ids}}
+    if health:
+        row['health'] = {str(i): text for i, text in sorted(health.items())}
+    for i, got in sorted((late or {}).items()):
+        row.setdefault('late_estimates', {})[str(i)] = [
+            {'k': t, 'x': e.x.tolist(), 'sigma_f': e.sigma_f.tolist(),
+             'coefficients': e.coefficients.tolist(), 'rejoin': list(e.rejoin)}
+            for t, e in sorted(got.items())]
+    return row
+
+
 def read_record(path):
     """Return every line of a record file as a dict, in order."""
     with open(path, encoding='utf-8') as f:

@@ -1,0 +1,120 @@
+"""What the monitor reports per sensor: error statistics, rates and the diagnostic verdict."""
+
+from collections import deque
+
+import numpy as np
+
+from ..codec import ERROR
+from ..codec import OK
+from ..codec import WARN
+
+
+class ErrorStats:
+    """
+    Running error statistics of N sensors at once: MSE, NEES and empirical error covariance.
+
+    Batched over the sensors so that the monitor pays one numpy call per step, not N.
+    """
+
+    def __init__(self, N, n):
+        """Start empty for N sensors of state size n."""
+        self.count = np.zeros(N, dtype=int)
+        self._sum_sq = np.zeros(N)
+        self._sum_nees = np.zeros(N)
+        self._sum_nees_t = np.zeros(N)
+        self._outer = np.zeros((N, n, n))
+
+    def add(self, index, errors, sigma_f, sigma_t):
+        """
+        Add one step's errors e = x - x_hat of the sensors at 0-based `index` (M,).
+
+        errors (M, n), sigma_f and sigma_t (M, n, n); returns the squared norms |e|^2 (M,).
+        """
+        index = np.asarray(index, dtype=int)
+        e = np.asarray(errors, dtype=float)
+        sq = np.einsum('ma,ma->m', e, e)
+        nees = np.einsum('ma,ma->m', e, np.linalg.solve(sigma_f, e[..., None])[..., 0])
+        nees_t = np.einsum('ma,ma->m', e, np.linalg.solve(sigma_t, e[..., None])[..., 0])
+        self.count[index] += 1
+        self._sum_sq[index] += sq
+        self._sum_nees[index] += nees
+        self._sum_nees_t[index] += nees_t
+        self._outer[index] += np.einsum('ma,mb->mab', e, e)
+        return sq
+
+    def _mean(self, total):
+        with np.errstate(invalid='ignore', divide='ignore'):
+            return np.where(self.count > 0, total / np.maximum(self.count, 1), np.nan)
+
+    @property
+    def mse(self):
+        """Return the mean |e|^2 of each sensor over its steps so far (NaN before the first)."""
+        return self._mean(self._sum_sq)
+
+    @property
+    def nees(self):
+        """Return the mean NEES e^T (Sigma^f)^-1 e (n for a consistent filter), per sensor."""
+        return self._mean(self._sum_nees)
+
+    @property
+    def nees_t(self):
+        """Return the mean e^T (Sigma^t)^-1 e (n when Sigma^t is the true error covariance)."""
+        return self._mean(self._sum_nees_t)
+
+    @property
+    def empirical(self):
+        """Return the time-averaged e e^T of each sensor (N, n, n)."""
+        return self._mean(self._outer.reshape(len(self.count), -1).T).T.reshape(
+            self._outer.shape)
+
+
+class RateMeter:
+    """Events per second over a sliding window."""
+
+    def __init__(self, window=2.0):
+        """Average over the last `window` seconds."""
+        self.window = float(window)
+        self._times = deque()
+
+    def tick(self, now):
+        """Record one event at time `now`."""
+        self._times.append(now)
+        self._trim(now)
+
+    def _trim(self, now):
+        while self._times and now - self._times[0] > self.window:
+            self._times.popleft()
+
+    def rate(self, now):
+        """Return the events per second in the window ending at `now`."""
+        self._trim(now)
+        if len(self._times) < 2:
+            return 0.0
+        span = max(now - self._times[0], 1e-9)
+        return (len(self._times) - 1) / span
+
+
+def verdict(*, silent='', sigma_f_error=None, sigma_f_rtol=0.0, overconfident=False,
+            faults=None, relation='', health=''):
+    """
+    Return (level, message) of one sensor for /diagnostics.
+
+    ERROR when `silent` (the reason it counts as silent), numerically unhealthy (`health`:
+    the problems found in its covariance or its indices) or when its reported Sigma^f
+    differs from the analytic one by more than `sigma_f_rtol` (a consensus fault); WARN when
+    degraded (`faults`: protocol fault counters not zero) or overconfident (Sigma^t is not
+    <= Sigma^f; `relation` says how they compare); else OK.
+    """
+    if silent:
+        return ERROR, f'silent: {silent}'
+    if health:
+        return ERROR, f'numerical: {health}'
+    if sigma_f_error is not None and not sigma_f_error <= sigma_f_rtol:
+        return ERROR, (f'inconsistent: reported Sigma^f differs from the analytic one by '
+                       f'{sigma_f_error:.3g} (relative, tolerance {sigma_f_rtol:g})')
+    if faults:
+        shown = ', '.join(f'{k}={v}' for k, v in sorted(faults.items()))
+        return WARN, f'degraded: {shown}'
+    if overconfident:
+        return WARN, f'overconfident: Sigma^t is not <= Sigma^f ({relation})'
+    return OK, f'ok ({relation})' if relation else 'ok'
