@@ -7,13 +7,13 @@ directory; PYTHONPATH starts with this checkout so the children run the code und
 """
 
 import contextlib
-import json
 import os
 import signal
 import subprocess
 import sys
 
 from cmdf_ros.core.cmdf import run_network
+from cmdf_ros.protocol.record import read_record  # noqa: F401 - the tests' reader of records
 from cmdf_ros.tools import launch
 import numpy as np
 import yaml
@@ -90,12 +90,6 @@ def stop(proc, grace=5.0):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-
-
-def read_record(path):
-    """Return the record lines as dicts."""
-    with open(path, encoding='utf-8') as f:
-        return [json.loads(line) for line in f if line.strip()]
 
 
 def record_arrays(records, N):

@@ -15,7 +15,6 @@ cmdf-launch run on the host (LOCALHOST) with the same seed, and core.cmdf.run_ne
 to the recorded measurements, to 1e-9 relative.
 """
 
-import json
 import os
 import signal
 import subprocess
@@ -24,6 +23,7 @@ import time
 
 from cmdf_ros.core.cmdf import run_network
 from cmdf_ros.core.scenario import load_scenario
+from cmdf_ros.protocol.record import read_record
 from cmdf_ros.tools import launch
 from netns import EmulatedHosts
 from netns import netns_unavailable_reason
@@ -70,8 +70,7 @@ def _tail(path, lines=15):
 
 def _read_record(path):
     """Return the record lines (dicts), sorted by step."""
-    with open(path, encoding='utf-8') as f:
-        return sorted((json.loads(line) for line in f if line.strip()), key=lambda r: r['k'])
+    return sorted(read_record(path), key=lambda r: r['k'])
 
 
 def _arrays(records, N):

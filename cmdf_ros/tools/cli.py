@@ -1,14 +1,18 @@
 """
-Command-line pieces shared by cmdf-analyze and cmdf-launch.
+Command-line pieces shared by cmdf-analyze, cmdf-launch and cmdf-echo.
 
-Both turn every error into one line on stderr and an exit status, never a traceback and never
-argparse's own usage dump; imported at start-up, so it imports nothing heavy.
+They all turn every error into one line on stderr and an exit status, never a traceback and
+never argparse's own usage dump; imported at start-up, so it imports nothing heavy.
 """
 
 import argparse
 import math
 
+EXIT_OK = 0
+EXIT_FAILED = 1
+"""A run failed (cmdf-launch) or an output file could not be written (cmdf-analyze)."""
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
 
 
 class CliError(Exception):
@@ -18,6 +22,16 @@ class CliError(Exception):
         """Keep the message (without the program prefix) and the exit status."""
         super().__init__(message)
         self.status = status
+
+
+def one_line(text):
+    """
+    Return `text` (a string or an exception) as one line of an error or warning message.
+
+    Its non-blank lines are joined by single spaces, so nothing is lost when a message that
+    spans lines (a YAML parser's, an OS error's) is printed after a program prefix.
+    """
+    return ' '.join(line.strip() for line in str(text).splitlines() if line.strip())
 
 
 class Parser(argparse.ArgumentParser):

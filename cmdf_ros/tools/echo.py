@@ -15,7 +15,6 @@ timeout), 1 when the topic did not appear or fewer than --count messages came wi
 timeout, 2 a usage error.
 """
 
-import argparse
 import importlib
 import math
 import sys
@@ -23,29 +22,17 @@ import time
 
 import yaml
 
+from .cli import CliError, EXIT_FAILED, EXIT_OK, EXIT_USAGE, one_line, Parser
+
 PROG = 'cmdf-echo'
 
 _LEVELS = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 
 
-class CliError(Exception):
-    """An error to report as one line on stderr, with the exit status to return."""
-
-    def __init__(self, message, status=2):
-        """Keep the message and the exit status."""
-        super().__init__(message)
-        self.status = status
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise CliError(message, 2)
-
-
 def build_parser():
     """Return the argument parser of cmdf-echo."""
-    p = _Parser(prog=PROG, description='Print the messages of a topic as YAML, with the '
-                                       'cmdf_ros layouts decoded into named fields.')
+    p = Parser(prog=PROG, description='Print the messages of a topic as YAML, with the '
+                                      'cmdf_ros layouts decoded into named fields.')
     p.add_argument('topic', metavar='TOPIC', help='topic name, e.g. /monitor/indices or truth')
     p.add_argument('--count', type=int, default=None, metavar='N',
                    help='exit after N messages')
@@ -58,10 +45,10 @@ def build_parser():
 
 # Conversion to plain data ---------------------------------------------------------------------
 
-def _plain(value):
-    """Return a ROS message (or field value) as plain Python data for YAML."""
+def _message_data(value):
+    """Return a ROS message (or one of its field values) as plain Python data for YAML."""
     if hasattr(value, 'get_fields_and_field_types'):
-        return {name: _plain(getattr(value, name))
+        return {name: _message_data(getattr(value, name))
                 for name in value.get_fields_and_field_types()}
     if isinstance(value, bytes):
         return value[0] if len(value) == 1 else list(value)
@@ -69,7 +56,7 @@ def _plain(value):
         return value if math.isfinite(value) else str(value)
     if isinstance(value, (list, tuple)) or hasattr(value, 'tolist'):
         items = value.tolist() if hasattr(value, 'tolist') else value
-        return [_plain(v) for v in items]
+        return [_message_data(v) for v in items]
     return value
 
 
@@ -94,12 +81,12 @@ def to_data(msg):
         except codec.CodecError as err:
             return {'layout': None, 'error': str(err), 'data': [float(v) for v in msg.data]}
     if name == 'DiagnosticArray':
-        return {'header': _plain(msg.header), 'status': [{
+        return {'header': _message_data(msg.header), 'status': [{
             'level': _LEVELS.get(s.level[0], s.level[0]) if isinstance(s.level, bytes)
             else s.level,
             'name': s.name, 'message': s.message, 'hardware_id': s.hardware_id,
             'values': {kv.key: kv.value for kv in s.values}} for s in msg.status]}
-    return _plain(msg)
+    return _message_data(msg)
 
 
 def dump(data):
@@ -111,12 +98,12 @@ def _message_class(type_name):
     """Return the Python class of 'pkg/msg/Name'."""
     parts = type_name.split('/')
     if len(parts) != 3:
-        raise CliError(f'cannot import the type {type_name!r}', 1)
+        raise CliError(f'cannot import the type {type_name!r}', EXIT_FAILED)
     try:
         module = importlib.import_module(f'{parts[0]}.{parts[1]}')
         return getattr(module, parts[2])
     except (ImportError, AttributeError):
-        raise CliError(f'the type {type_name} is not installed here', 1) from None
+        raise CliError(f'the type {type_name} is not installed here', EXIT_FAILED) from None
 
 
 def _qos_for(node, topic):
@@ -148,7 +135,7 @@ def echo(args, out):
     try:
         rclpy.init(args=None, domain_id=args.domain_id)
     except Exception as err:  # noqa: B902 - rcl errors have no public class
-        raise CliError(str(err).splitlines()[0] if str(err) else repr(err), 2) from None
+        raise CliError(one_line(err) or repr(err), EXIT_USAGE) from None
     node = None
     try:
         node = Node(f'cmdf_echo_{int(time.time() * 1000) % 100000000}',
@@ -165,7 +152,7 @@ def echo(args, out):
             if type_name is None:
                 if end is not None and time.monotonic() > end:
                     raise CliError(f'the topic {topic} did not appear within '
-                                   f'{args.timeout:g} s', 1)
+                                   f'{args.timeout:g} s', EXIT_FAILED)
                 executor.spin_once(timeout_sec=0.1)
         # Publishers appear in the graph shortly after their topic does.
         settle = time.monotonic() + 0.3
@@ -186,12 +173,12 @@ def echo(args, out):
             if end is not None and time.monotonic() > end:
                 if args.count is not None:
                     raise CliError(f'timed out after {args.timeout:g} s: {printed[0]} of '
-                                   f'{args.count} messages on {topic}', 1)
+                                   f'{args.count} messages on {topic}', EXIT_FAILED)
                 break
             executor.spin_once(timeout_sec=0.1)
-        return 0
+        return EXIT_OK
     except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
+        return EXIT_OK
     finally:
         if node is not None:
             node.destroy_node()
@@ -215,7 +202,7 @@ def main(argv=None):
         print(f'{PROG}: error: {err}', file=sys.stderr)
         return err.status
     except BrokenPipeError:
-        return 0
+        return EXIT_OK
 
 
 if __name__ == '__main__':

@@ -1,10 +1,15 @@
 """
-Figures of cmdf-analyze: the paper's L sweeps (Cases 1-4) and the k recursions (Case 5).
+Figures of the tools: the paper's L sweeps (Cases 1-4), the k recursions (Case 5), a run.
+
+`plot_sweep` and `plot_k` draw cmdf-analyze's figures, `plot_record` cmdf-launch's (from the
+record of a network run).
 
 matplotlib is imported inside the functions, and only its object-oriented API with the Agg
 canvas is used (no pyplot, no global backend switch): importing this module costs nothing,
 the CLI starts fast when no plot is asked for, and it works without a display.
 """
+
+import math
 
 # Mathtext symbols of the paper, keyed by the JSON names of cmdf-analyze.
 SYMBOLS = {
@@ -82,6 +87,28 @@ def plot_sweep(path, L_values, series, scenario, sensor, trace):
     _save(fig, path)
 
 
+def _panels(count):
+    """Return a figure and its axes for `count` panels, three to a row."""
+    ncols = min(count, 3)
+    nrows = math.ceil(count / ncols)
+    fig = _figure(4.2 * ncols, 3.2 * nrows + 0.5)
+    return fig, fig.subplots(nrows, ncols, squeeze=False)
+
+
+def _finish_panel(ax, title, ylabel=None):
+    ax.set_title(title)
+    ax.set_xlabel('time step $k$')
+    if ylabel is not None:
+        ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize='small')
+
+
+def _hide_unused(axes, count):
+    for ax in list(axes.flat)[count:]:
+        ax.set_visible(False)
+
+
 def plot_k(path, k_values, sensors, scenario, L, trace):
     """
     Write the traces of the three posterior indices against k, one panel per sensor.
@@ -89,13 +116,8 @@ def plot_k(path, k_values, sensors, scenario, L, trace):
     `sensors` is a list of dicts with 'id', 'sigma', 'sigma_f', 'sigma_t' (sequences over k)
     and optionally 'steady' (a dict of the same three names to one level each, drawn dashed).
     """
-    import math
-
     count = len(sensors)
-    ncols = min(count, 3)
-    nrows = math.ceil(count / ncols)
-    fig = _figure(4.2 * ncols, 3.2 * nrows + 0.5)
-    axes = fig.subplots(nrows, ncols, squeeze=False)
+    fig, axes = _panels(count)
     for ax, entry in zip(axes.flat, sensors):
         sid = entry['id']
         for name in ('sigma', 'sigma_f', 'sigma_t'):
@@ -105,13 +127,34 @@ def plot_k(path, k_values, sensors, scenario, L, trace):
             level = (entry.get('steady') or {}).get(name)
             if level is not None:
                 ax.axhline(level, color=style['color'], linestyle='--', linewidth=0.9)
-        ax.set_title(f'sensor {sid}')
-        ax.set_xlabel('time step $k$')
-        ax.set_ylabel('trace' if trace else 'value')
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize='small')
-    for ax in list(axes.flat)[count:]:
-        ax.set_visible(False)
+        _finish_panel(ax, f'sensor {sid}', 'trace' if trace else 'value')
+    _hide_unused(axes, count)
     note = ' (dashed: steady states)' if any(e.get('steady') for e in sensors) else ''
     fig.suptitle(f'{scenario}: indices against $k$ at $L={L}${note}')
+    _save(fig, path)
+
+
+def plot_record(records, path, title):
+    """
+    Write cmdf-launch's figure: per sensor, Tr Sigma, Sigma^f, Sigma^t and the running MSE.
+
+    `records` are the lines of a network run's record (cmdf_ros.protocol.record), in order.
+    """
+    import numpy as np
+
+    ids = sorted(records[-1]['indices'], key=int)
+    ks = [r['k'] for r in records]
+    fig, axes = _panels(len(ids))
+    names = (('sigma', r'Tr $\Sigma$', 'tab:blue'), ('sigma_f', r'Tr $\Sigma^f$', 'tab:orange'),
+             ('sigma_t', r'Tr $\Sigma^t$', 'tab:green'))
+    for ax, key in zip(axes.flat, ids):
+        for name, text, colour in names:
+            ax.plot(ks, [np.trace(np.array(r['indices'][key][name])) for r in records],
+                    color=colour, label=text)
+        mse = [r['stats'].get(key, {}).get('mse') for r in records]
+        ax.plot(ks, [np.nan if v is None else v for v in mse], color='black', linestyle=':',
+                label='empirical MSE')
+        _finish_panel(ax, f'sensor {key}')
+    _hide_unused(axes, len(ids))
+    fig.suptitle(title)
     _save(fig, path)

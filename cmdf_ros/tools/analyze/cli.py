@@ -1,0 +1,65 @@
+"""
+The command line of cmdf-analyze: the parser of every subcommand, dispatch and output.
+
+Each subcommand is a module of this package with NAME, HELP, add_arguments(parser) and
+main(args), which returns the JSON-ready result and a function rendering it as text; this
+module prints one or the other and turns every error into one line and an exit status.
+"""
+
+import json
+import os
+import sys
+
+from . import check, indices, montecarlo, plot_k, steady, sweep
+from .common import PROG
+from ..cli import CliError, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, Parser
+from ...protocol.record import plain
+
+COMMANDS = (check, indices, sweep, steady, montecarlo, plot_k)
+"""The subcommand modules, in the order of the help text."""
+
+
+def build_parser():
+    """Return the argument parser of cmdf-analyze."""
+    parser = Parser(prog=PROG, description='Offline analysis of a CMDF scenario (no ROS).')
+    parser.add_argument('--json', action='store_true', dest='json_top',
+                        help='print one JSON document on stdout instead of tables')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+    for command in COMMANDS:
+        p = sub.add_parser(command.NAME, help=command.HELP, description=command.HELP)
+        p.add_argument('scenario', metavar='SCENARIO', help='scenario YAML file')
+        p.add_argument('--json', action='store_true',
+                       help='print one JSON document on stdout instead of tables')
+        command.add_arguments(p)
+        p.set_defaults(main=command.main)
+    return parser
+
+
+def main(argv=None):
+    """Run cmdf-analyze with `argv` (default sys.argv[1:]); return the exit status."""
+    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        args = parser.parse_args(argv)
+        res, render = args.main(args)
+        if args.json or args.json_top:
+            text = json.dumps(plain(res), allow_nan=False)
+        else:
+            text = render()
+    except CliError as err:
+        print(f'{PROG}: error: {err}', file=sys.stderr)
+        return err.status
+    except KeyboardInterrupt:
+        print(f'{PROG}: interrupted', file=sys.stderr)
+        return EXIT_INTERRUPTED
+    try:
+        print(text)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # `cmdf-analyze ... | head` closes the pipe early; that is not an error of ours.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    return EXIT_OK

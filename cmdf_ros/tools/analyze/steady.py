@@ -1,0 +1,113 @@
+"""
+cmdf-analyze steady: steady states and the trace bound of Theorem 6, printed and corrected.
+
+Exit 3 (EXIT_NOT_STABILISABLE) with the reason when no steady state exists (Assumption 4).
+"""
+
+from .common import add_L, load, trace
+from .. import tables
+from ..cli import CliError, one_line
+
+NAME = 'steady'
+HELP = 'steady states and trace bounds (Theorem 6, printed and corrected)'
+
+EXIT_NOT_STABILISABLE = 3
+
+
+def add_arguments(parser):
+    """Add the options of `steady`."""
+    add_L(parser)
+
+
+def main(args):
+    """Run `steady`; return (JSON-ready result, text renderer)."""
+    from ...core.errors import NotStabilisableError
+
+    scenario = load(args)
+    try:
+        res = run_steady(scenario)
+    except NotStabilisableError as err:
+        raise CliError(f'{args.scenario}: {one_line(err)}', EXIT_NOT_STABILISABLE) from None
+    return res, lambda: render_steady(res)
+
+
+def _contains(bound, value):
+    lo, hi = bound
+    tol = 1e-9 * max(1.0, abs(value))
+    return bool(lo - tol <= value <= hi + tol)
+
+
+def run_steady(scenario):
+    """Return the JSON-ready result of `steady`; raises NotStabilisableError."""
+    import numpy as np
+
+    from ...core.indices import relation
+    from ...core.steady import steady_state
+
+    ss = steady_state(scenario)
+    sensors = []
+    for i in range(scenario.N):
+        tr_t = trace(ss.sigma_t_prior[i])
+        bound = [float(v) for v in ss.trace_bound[i]]
+        printed = [float(v) for v in ss.trace_bound_printed[i]]
+        sensors.append({
+            'id': i + 1,
+            'sigma_prior': ss.sigma_prior[i], 'sigma_f_prior': ss.sigma_f_prior[i],
+            'sigma_t_prior': ss.sigma_t_prior[i],
+            'sigma': ss.sigma[i], 'sigma_f': ss.sigma_f[i], 'sigma_t': ss.sigma_t[i],
+            'trace': {'sigma_prior': trace(ss.sigma_prior[i]),
+                      'sigma_f_prior': trace(ss.sigma_f_prior[i]),
+                      'sigma_t_prior': tr_t,
+                      'sigma': trace(ss.sigma[i]), 'sigma_f': trace(ss.sigma_f[i]),
+                      'sigma_t': trace(ss.sigma_t[i])},
+            'rho': float(ss.rho[i]), 'trace_bound': bound,
+            'bound_holds': _contains(bound, tr_t),
+            'rho_printed': float(ss.rho_printed[i]), 'trace_bound_printed': printed,
+            'printed_bound_empty': bool(ss.rho_printed[i] < 0),
+            'printed_bound_holds': _contains(printed, tr_t),
+            'relation': relation(ss.sigma[i], ss.sigma_f[i], ss.sigma_t[i]),
+            'relation_prior': relation(ss.sigma_prior[i], ss.sigma_f_prior[i],
+                                       ss.sigma_t_prior[i]),
+            'F_bar': ss.F_bar[i],
+            'spectral_radius_F_bar': float(max(abs(np.linalg.eigvals(ss.F_bar[i])))),
+            'P': ss.P[i],
+        })
+    return {'scenario': scenario.name, 'source': scenario.source, 'N': scenario.N,
+            'n': scenario.n, 'L': ss.L, 'sensors': sensors}
+
+
+def _interval(bound):
+    return f'[{tables.fmt(bound[0])}, {tables.fmt(bound[1])}]'
+
+
+def render_steady(res):
+    """Return the text report of `steady`."""
+    n = res['n']
+    tr = 'Tr '
+    lines = [f"{res['scenario']}: steady states at L={res['L']}", '',
+             'priors (k|k-1) and the bound on Tr(Sigma^t prior), as printed in Theorem 6 and '
+             'corrected:']
+    rows = []
+    for e in res['sensors']:
+        printed = _interval(e['trace_bound_printed'])
+        if e['printed_bound_empty']:
+            printed += ' empty'
+        rows.append([e['id'], e['trace']['sigma_prior'], e['trace']['sigma_f_prior'],
+                     e['trace']['sigma_t_prior'], printed, e['printed_bound_holds'],
+                     _interval(e['trace_bound']), e['bound_holds']])
+    lines.append(tables.table(
+        ['sensor', tr + 'Sigma', tr + 'Sigma^f', tr + 'Sigma^t', 'printed bound', 'holds',
+         'corrected bound', 'holds'], rows))
+    lines.append('')
+    lines.append('posteriors (k|k):')
+    rows = [[e['id'], e['trace']['sigma'], e['trace']['sigma_f'], e['trace']['sigma_t'],
+             e['spectral_radius_F_bar'], e['relation']] for e in res['sensors']]
+    lines.append(tables.table(['sensor', tr + 'Sigma', tr + 'Sigma^f', tr + 'Sigma^t',
+                               'spec. radius F_bar', 'relation'], rows))
+    if n == 1:
+        lines.append('(n = 1: traces are the values)')
+    failed = [e['id'] for e in res['sensors'] if not e['printed_bound_holds']]
+    if failed:
+        lines.append('the printed bound does not contain Tr(Sigma^t prior) for sensor(s) '
+                     + ', '.join(map(str, failed)) + '; see core/steady.py for the corrections')
+    return '\n'.join(lines)

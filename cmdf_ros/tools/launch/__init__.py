@@ -1,0 +1,34 @@
+"""
+cmdf-launch: run a whole CMDF network (plant, N sensors, monitor) as separate OS processes.
+
+    cmdf-launch SCENARIO [--steps K] [--seed S] [--L L] [--record FILE] [--plot FILE.png]
+                [--json] [--domain-id D] [--timeout T] [--mode lockstep|rate] [--rate HZ]
+                [--namespace NS] [--params-file FILE]
+
+The scenario is validated before anything starts. The children run in their own ROS domain (a
+free random one unless --domain-id is given), with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
+ROS_LOG_DIR (a temporary directory unless set) and the Fast DDS profile of the package
+(unless FASTRTPS_DEFAULT_PROFILES_FILE is set). Progress goes to stderr: one updating line on
+a terminal, a line every few seconds otherwise. At the end the per-sensor table (traces of
+Sigma, Sigma^f, Sigma^t at the last step, empirical MSE and NEES of the run) goes to stdout,
+or with --json one JSON document.
+
+Ctrl-C (or SIGTERM) stops every child: SIGINT, then SIGTERM and SIGKILL after grace periods;
+the children also get SIGTERM if the launcher itself dies. Exit status: 0 success, 1 a child
+failed or the run timed out (which child, and the tail of its stderr, on stderr), 2 a usage
+error or an invalid scenario (one line), 130 interrupted.
+
+Modules: `cli` (options, validation, main, the report), `runner` (one run: `run`),
+`children` (the processes, their environment and domain), `faults` (--kill and
+--restart-after) and `report` (the per-sensor rows); the progress line is
+cmdf_ros.tools.progress, the figure cmdf_ros.tools.plots.plot_record, the record
+cmdf_ros.protocol.record.
+"""
+
+from .children import child_env, Child, node_commands, pick_domain, profile_path, stop_all
+from .cli import build_parser, Checked, main, validate
+from .faults import Faults
+from .runner import PROG, run, RunResult
+
+__all__ = ['build_parser', 'Checked', 'Child', 'child_env', 'Faults', 'main', 'node_commands',
+           'pick_domain', 'profile_path', 'PROG', 'run', 'RunResult', 'stop_all', 'validate']

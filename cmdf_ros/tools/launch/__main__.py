@@ -1,0 +1,7 @@
+"""Run cmdf-launch: ``python -m cmdf_ros.tools.launch``."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())
