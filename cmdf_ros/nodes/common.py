@@ -107,6 +107,23 @@ def required_path(value):
     return None if value else 'required: give the scenario file, e.g. -p scenario:=case5.yaml'
 
 
+@dataclass(frozen=True)
+class NodeParams:
+    """The parameters every node has (each node's own dataclass adds to them)."""
+
+    scenario: str = param('', 'Scenario YAML file (the same one for every node).',
+                          required_path)
+    steps: int = param(-1, 'Last step: the node is done after it; -1 = the scenario value, '
+                       '0 = never.', at_least(-1))
+    round_deadline: float = param(
+        5.0, 'Seconds a sensor\'s round may wait for its in-neighbours before it completes '
+             'without them (counted dropped/degraded); 0 = wait forever. The plant (lockstep) '
+             'and the monitor read the same value: a step missing only sensors that the others '
+             'went without is settled round_deadline / 4 after that is known.', at_least(0.0))
+    ready_timeout: float = param(60.0, 'Seconds to wait for the start barrier; 0 = forever.',
+                                 at_least(0.0))
+
+
 def declare_params(node, cls):
     """Declare every field of the dataclass `cls` as a read-only parameter; return the snapshot."""
     values = {}

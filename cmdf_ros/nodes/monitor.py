@@ -33,25 +33,17 @@ _LEVEL_BYTES = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERR
 
 
 @dataclass(frozen=True)
-class MonitorParams:
+class MonitorParams(common.NodeParams):
     """The monitor's parameters, read once at start."""
 
-    scenario: str = param('', 'Scenario YAML file.', common.required_path)
     consensus_rounds: int = param(-1, 'Consensus rounds L of the sensors; -1 = the scenario '
                                   'value.', common.at_least(-1))
-    steps: int = param(-1, 'Exit after this step; -1 = the scenario value, 0 = never.',
-                       common.at_least(-1))
     record: str = param('', 'JSON Lines file to write, one line per step; empty = none.')
     sigma_f_rtol: float = param(
         1e-6, 'Relative Frobenius mismatch between reported and analytic Sigma^f above which '
               'a sensor is inconsistent.', common.at_least(0.0))
     silence_timeout: float = param(
         5.0, 'Seconds a step may wait for a sensor before the sensor counts as silent.',
-        common.at_least(0.0))
-    round_deadline: float = param(
-        5.0, "The sensors' round deadline (the same parameter, so one params file sets both): "
-             'a step that misses only sensors its neighbours went without is handed out '
-             'round_deadline / 4 after that is known, the dead sensor ERROR.',
         common.at_least(0.0))
     fault_hold: float = param(
         10.0, 'Seconds a sensor stays WARN (degraded) after its fault counters last moved; '
@@ -61,8 +53,6 @@ class MonitorParams:
     indices_subscribers: int = param(
         0, 'Subscribers monitor/indices must have matched before the monitor reports ready '
            '(lets a test or recorder see step 1).', common.at_least(0))
-    ready_timeout: float = param(60.0, 'Seconds to wait for the start barrier; 0 = forever.',
-                                 common.at_least(0.0))
 
 
 class MonitorNode(common.CmdfNode):

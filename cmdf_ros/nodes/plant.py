@@ -30,14 +30,11 @@ from ..protocol.startup import ReadyFlags
 
 
 @dataclass(frozen=True)
-class PlantParams:
+class PlantParams(common.NodeParams):
     """The plant's parameters, read once at start."""
 
-    scenario: str = param('', 'Scenario YAML file.', common.required_path)
     seed: int = param(-1, 'Seed of the noise generator; -1 = the scenario value.',
                       common.at_least(-1))
-    steps: int = param(-1, 'Steps to simulate; -1 = the scenario value, 0 = never stop.',
-                       common.at_least(-1))
     mode: str = param('lockstep', "'lockstep': step k+1 after every estimate of step k; "
                       "'rate': a fixed frequency.", common.one_of('lockstep', 'rate'))
     rate: float = param(10.0, 'Steps per second in rate mode; 0 = all steps at once.',
@@ -46,17 +43,10 @@ class PlantParams:
     step_timeout: float = param(
         30.0, 'Lockstep: seconds to wait for every estimate of a step before giving up '
               '(exit status 1); 0 = wait forever.', common.at_least(0.0))
-    ready_timeout: float = param(60.0, 'Seconds to wait for the start barrier; 0 = forever.',
-                                 common.at_least(0.0))
     estimate_deadline: float = param(
         10.0, 'Lockstep: seconds after publishing a step before the sensors that have not '
               'reported it are marked absent (not waited for until they publish again); '
               '0 = never.', common.at_least(0.0))
-    round_deadline: float = param(
-        5.0, "Lockstep: the sensors' round deadline (the same parameter, so one params file "
-             'sets both): a step whose missing estimates are of sensors that the others went '
-             'without goes on round_deadline / 4 after that is known; 0 = only '
-             'estimate_deadline.', common.at_least(0.0))
     hold_steps: str = param(
         '', "Fault injection: comma-separated steps k before which the plant pauses until "
             "the file <hold_dir>/resume_<k> exists (at most 30 s), e.g. '10,20'.")

@@ -37,25 +37,16 @@ KILL_NOTE = 'fault injection: SIGKILL'
 
 
 @dataclass(frozen=True)
-class SensorParams:
+class SensorParams(common.NodeParams):
     """The sensor's parameters, read once at start."""
 
-    scenario: str = param('', 'Scenario YAML file (matrices, topology, L).',
-                          common.required_path)
     sensor_id: int = param(0, '1-based id of this sensor in the scenario (required).',
                            common.sensor_id)
     consensus_rounds: int = param(-1, 'Consensus rounds L per step; -1 = the scenario value.',
                                   common.at_least(-1))
-    steps: int = param(-1, 'Exit after this step; -1 = the scenario value, 0 = never.',
-                       common.at_least(-1))
-    round_deadline: float = param(
-        5.0, 'Seconds a round may wait for its in-neighbours before it is completed without '
-             'them (counted as dropped/degraded); 0 = wait forever.', common.at_least(0.0))
     estimate_subscribers: int = param(
         2, 'Subscribers the estimate topic must have matched before this sensor reports ready '
            '(2 = plant in lockstep and monitor).', common.at_least(0))
-    ready_timeout: float = param(60.0, 'Seconds to wait for the start barrier; 0 = forever.',
-                                 common.at_least(0.0))
     rejoin_timeout: float = param(
         3.0, 'Rejoin (first measurement of a step > 1): seconds to wait for an in-neighbour '
              'estimate to start from before starting from x0, P0.', common.at_least(0.0))
