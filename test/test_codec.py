@@ -1,6 +1,9 @@
 """Round trips and rejections of every message layout in cmdf_ros.codec (no DDS needed)."""
 
 import array
+import os
+import subprocess
+import sys
 
 from cmdf_ros import codec
 from cmdf_ros.codec import COUNTER_NAMES
@@ -251,3 +254,164 @@ def test_raw_with_wrong_content_names_the_field():
         c.decode(c.encode_raw(0, 0, 2, np.eye(1), np.ones(1)), expect_sender=2)
     with pytest.raises(codec.CodecError, match='consensus.U/V'):
         c.encode_raw(1, 0, 2, np.eye(2), np.ones(1))
+
+
+# The declarations against independent statements of the layouts ------------------------------
+
+def _by_hand(*segments):
+    """Return a Float64MultiArray built without the codec from (label, values, stride)."""
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=len(values), stride=stride)
+                      for label, values, stride in segments]
+    msg.data = array.array('d', [float(v) for _, values, _ in segments for v in values])
+    return msg
+
+
+def _same_wire(msg, raw, hand):
+    """Check a codec's message and bytes against the hand-built message (and rclpy's bytes)."""
+    from rclpy.serialization import deserialize_message
+    from rclpy.serialization import serialize_message
+
+    assert msg == hand, (codec.describe(msg), codec.describe(hand))
+    assert deserialize_message(raw, Float64MultiArray) == hand
+    ser = serialize_message(hand)
+    assert len(raw) == len(ser)     # rclpy's padding bytes may differ, never the sizes
+    return ser
+
+
+def test_consensus_offsets_match_a_hand_built_message():
+    """Each consensus segment is decoded from where a hand-built message put it."""
+    hand = _by_hand(('header', [4, 1, 2], 3), ('U', [1, 2, 3, 4], 2), ('V', [5, 6], 2),
+                    ('c', [0.25, 0.75, 0], 3))
+    c = codec.ConsensusCodec(2, 3)
+    U, V, cs = np.array([[1.0, 2.0], [3.0, 4.0]]), np.array([5.0, 6.0]), [0.25, 0.75, 0.0]
+    ser = _same_wire(c.encode(4, 1, 2, U, V, cs), c.encode_raw(4, 1, 2, U, V, cs), hand)
+    for msg in (hand, ser, c.encode_raw(4, 1, 2, U, V, cs)):
+        got = c.decode(msg, 2)
+        assert (got.step, got.rnd, got.sender) == (4, 1, 2)
+        assert got.U.tolist() == U.tolist() and got.V.tolist() == [5, 6]
+        assert got.c.tolist() == cs
+    assert codec.identify(hand) == 'consensus'
+
+
+def test_measurement_and_truth_offsets_match_hand_built_messages():
+    """y, x and every y_i are decoded from where a hand-built message put them."""
+    hand = _by_hand(('header', [6, 3], 2), ('y', [1.5, 2.5], 2))
+    mc = codec.MeasurementCodec(2, 3)
+    ser = _same_wire(mc.encode(6, [1.5, 2.5]), mc.encode_raw(6, [1.5, 2.5]), hand)
+    for msg in (hand, ser):
+        assert mc.decode(msg)[:2] == (6, 3) and mc.decode(msg).y.tolist() == [1.5, 2.5]
+    hand = _by_hand(('header', [5, 2], 2), ('x', [1, 2], 2), ('y1', [3], 1), ('y2', [4, 5], 2))
+    tc = codec.TruthCodec(2, (1, 2))
+    ys = [[3.0], [4.0, 5.0]]
+    ser = _same_wire(tc.encode(5, [1, 2], ys), tc.encode_raw(5, [1, 2], ys), hand)
+    for msg in (hand, ser):
+        got = tc.decode(msg)
+        assert got.step == 5 and got.x.tolist() == [1, 2]
+        assert [y.tolist() for y in got.ys] == ys
+    assert codec.identify(hand) == 'truth'
+
+
+def test_estimate_offsets_match_a_hand_built_message():
+    """Every estimate segment, counters to missed, is decoded from its hand-built place."""
+    C = len(COUNTER_NAMES)
+    hand = _by_hand(('header', [7, 2, 12.5], 3), ('x', [1, 2], 2), ('sigma_f', [3, 4, 5, 6], 2),
+                    ('counters', range(10, 10 + C), C), ('coefficients', [0.1, 0.2, 0.7], 3),
+                    ('rejoin', [1, 5], 2), ('health', [4], 1), ('missed', [0, 2, 0], 3))
+    e = codec.EstimateCodec(2, 3)
+    counters = dict(zip(COUNTER_NAMES, range(10, 10 + C)))
+    args = (7, 2, 12.5, [1, 2], [[3, 4], [5, 6]], counters, [0.1, 0.2, 0.7], (1, 5), 4,
+            [0, 2, 0])
+    ser = _same_wire(e.encode(*args), e.encode_raw(*args), hand)
+    for msg in (hand, ser, e.encode_raw(*args)):
+        got = e.decode(msg, 2)
+        assert (got.step, got.sender, got.stamp) == (7, 2, 12.5)
+        assert got.x.tolist() == [1, 2] and got.sigma_f.tolist() == [[3, 4], [5, 6]]
+        assert got.counters == counters and got.coefficients.tolist() == [0.1, 0.2, 0.7]
+        assert got.rejoin == (1, 5) and got.health == 4 and got.went_without() == [2]
+        assert e.decode_header(msg, 2) == (7, 2) and e.decode_liveness(msg, 2) == (7, 2, [2])
+
+
+def test_indices_and_steady_offsets_match_hand_built_messages():
+    """The three matrices, the stats and every steady segment come from their hand places."""
+    S = len(codec.STATS_NAMES)
+    hand = _by_hand(('header', [3, 1], 2), ('sigma', [1, 2, 3, 4], 2),
+                    ('sigma_f', [5, 6, 7, 8], 2), ('sigma_t', [9, 10, 11, 12], 2),
+                    ('stats', range(S), S))
+    ic = codec.IndicesCodec(2, 3)
+    mats = [np.arange(4.0).reshape(2, 2) + k for k in (1, 5, 9)]
+    stats = dict(zip(codec.STATS_NAMES, map(float, range(S))))
+    ser = _same_wire(ic.encode(3, 1, *mats, stats), ic.encode_raw(3, 1, *mats, stats), hand)
+    for msg in (hand, ser):
+        got = ic.decode(msg, 1)
+        assert [m.tolist() for m in (got.sigma, got.sigma_f, got.sigma_t)] == [
+            m.tolist() for m in mats]
+        assert got.stats == stats
+    keys = codec.STEADY_KEYS
+    hand = _by_hand(('header', [2, 1, 1], 3), *((key, [k, -k], 1) for k, key in enumerate(keys)),
+                    ('trace_bound', [1, 2, 3, 4], 2))
+    sc = codec.SteadyCodec(2, 1)
+
+    class Steady:
+        trace_bound = np.array([[1.0, 2.0], [3.0, 4.0]])
+
+    for k, key in enumerate(keys):
+        setattr(Steady, key, np.array([k, -k], dtype=float).reshape(2, 1, 1))
+    assert sc.encode(Steady) == hand
+    got = sc.decode(hand)
+    assert all(got[key].shape == (2, 1, 1) and got[key].ravel().tolist() == [k, -k]
+               for k, key in enumerate(keys))
+    assert got['trace_bound'].tolist() == [[1, 2], [3, 4]]
+    empty = _by_hand(('header', [2, 1, 0], 3), *((key, [], 0) for key in keys + ('trace_bound',)))
+    assert sc.encode(None) == empty and sc.decode(empty) is None
+    assert codec.identify(hand) == codec.identify(empty) == 'steady'
+
+
+def test_ready_matches_a_hand_built_message():
+    """The ready flag is a header alone: role, then sender."""
+    hand = _by_hand(('header', [1, 4], 2))
+    assert codec.encode_ready(codec.ROLE_SENSOR, 4) == hand
+    assert codec.decode_ready(hand, 5) == (1, 4) and codec.identify(hand) == 'ready'
+
+
+def test_docstring_and_headers_follow_the_declarations():
+    """The package docstring's table and HEADERS are what the declarations say."""
+    assert codec.layout_table() in codec.__doc__, (
+        'the layout table in cmdf_ros/codec/__init__.py is stale; paste codec.layout_table()')
+    assert codec.HEADERS == {
+        'consensus': ('step', 'round', 'sender'),
+        'measurement': ('step', 'sender'),
+        'truth': ('step', 'sensors'),
+        'estimate': ('step', 'sender', 'stamp'),
+        'indices': ('step', 'sender'),
+        'steady': ('sensors', 'n', 'available'),
+        'ready': ('role', 'sender'),
+    }
+    for name, layout in codec.LAYOUTS.items():
+        assert name in codec.layout_table() and layout.name == name
+        assert all(seg.label in codec.layout_table() for seg in layout.segments)
+
+
+def test_health_codes_map_to_health_bits():
+    """Every code of core.health has its bit; the bits are the order of HEALTH_BITS."""
+    from cmdf_ros.core import health
+
+    assert set(codec.HEALTH_CODES) == set(health.CODES)
+    assert codec.health_bits(()) == 0
+    assert codec.health_bits(['not_square']) == codec.health_bits(['not_finite']) == 1
+    assert codec.health_bits(['asymmetric', 'not_positive_definite']) == 6
+    assert codec.health_text(codec.health_bits(['unbounded'])) == 'growing without bound'
+    h = health.check_covariance([[1.0, 2.0], [0.0, -1.0]])
+    assert codec.health_text(codec.health_bits(h.codes)) == 'lost symmetry, not positive definite'
+    with pytest.raises(ValueError, match='unknown health code'):
+        codec.health_bits(['not_a_code'])
+
+
+def test_codec_imports_without_rclpy():
+    """The codec (and so the protocol layer) works where rclpy is not importable."""
+    code = ('import sys, cmdf_ros.codec; print(cmdf_ros.codec.__file__); '
+            'print(sorted(m for m in sys.modules if m.split(".")[0] == "rclpy"))')
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
+                         check=True, timeout=60).stdout.splitlines()
+    assert out == [codec.__file__, '[]'], out

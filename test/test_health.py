@@ -3,6 +3,7 @@
 import numpy as np
 
 from cmdf_ros.core.health import check_covariance
+from cmdf_ros.core.health import CODES
 
 
 def test_healthy_covariance_is_ok():
@@ -33,3 +34,20 @@ def test_growth_is_detected_on_an_undetectable_nominal_model():
         S = H @ P @ H.T + 1.0
         P = P - P @ H.T @ np.linalg.solve(S, H @ P)
     assert not check_covariance(P, reference_trace=2.0).ok
+
+
+def test_each_problem_has_its_code():
+    """Every problem comes with a stable code, one per message, in the same order."""
+    cases = [
+        (np.ones((2, 3)), None, ('not_square',)),
+        ([[1.0, np.nan], [np.nan, 1.0]], None, ('not_finite',)),
+        ([[1.0, 0.5], [0.0, 1.0]], None, ('asymmetric',)),
+        ([[1.0, 2.0], [2.0, 1.0]], None, ('not_positive_definite',)),
+        ([[1.0, 2.0], [0.0, -1.0]], None, ('asymmetric', 'not_positive_definite')),
+        (np.eye(2) * 1e12, 2.0, ('unbounded',)),
+        (np.eye(2), 2.0, ()),
+    ]
+    for P, ref, codes in cases:
+        h = check_covariance(P, reference_trace=ref)
+        assert h.codes == codes and len(h.problems) == len(codes) and h.ok == (not codes)
+        assert set(h.codes) <= set(CODES)

@@ -16,13 +16,22 @@ SYMMETRY_TOL = 1e-8
 GROWTH_LIMIT = 1e8
 """Tr(P) / Tr(P0) above which a covariance counts as growing without bound."""
 
+CODES = ('not_square', 'not_finite', 'asymmetric', 'not_positive_definite', 'unbounded')
+"""
+Every problem code `check_covariance` reports (``Health.codes``), in the order it checks.
+
+The codes are stable names for programs (codec.health_bits maps them to the health bits an
+estimate carries); the texts in ``Health.problems`` are for people and may change.
+"""
+
 
 @dataclass(frozen=True)
 class Health:
-    """Verdict on one covariance: ok, and the problems found (empty when ok)."""
+    """Verdict on one covariance: ok, the problems found and their codes (empty when ok)."""
 
     ok: bool
     problems: tuple
+    codes: tuple = ()
 
     def __str__(self):
         """Return 'ok' or the problems joined by '; '."""
@@ -34,24 +43,26 @@ def check_covariance(P, reference_trace=None, name='P'):
     Check a covariance matrix and return its `Health`.
 
     `reference_trace` (e.g. Tr(P0) or the steady-state trace) scales the growth test; without
-    it only finiteness, symmetry and definiteness are checked.
+    it only finiteness, symmetry and definiteness are checked. ``codes[i]`` (one of `CODES`)
+    is the code of ``problems[i]``.
     """
     P = np.asarray(P, dtype=float)
-    problems = []
     if P.ndim != 2 or P.shape[0] != P.shape[1]:
-        return Health(False, (f'{name}: not a square matrix, shape {P.shape}',))
+        return Health(False, (f'{name}: not a square matrix, shape {P.shape}',), ('not_square',))
     if not np.all(np.isfinite(P)):
-        return Health(False, (f'{name}: contains NaN or Inf',))
+        return Health(False, (f'{name}: contains NaN or Inf',), ('not_finite',))
+    found = []
     scale = max(np.abs(P).max(), np.finfo(float).tiny)
     asym = np.abs(P - P.T).max() / scale
     if asym > SYMMETRY_TOL:
-        problems.append(f'{name}: lost symmetry (relative asymmetry {asym:.2e})')
+        found.append(('asymmetric', f'{name}: lost symmetry (relative asymmetry {asym:.2e})'))
     ev = np.linalg.eigvalsh(0.5 * (P + P.T))
     if ev.min() <= 0.0:
-        problems.append(f'{name}: not positive definite (smallest eigenvalue {ev.min():.3e})')
+        found.append(('not_positive_definite',
+                      f'{name}: not positive definite (smallest eigenvalue {ev.min():.3e})'))
     if reference_trace is not None and reference_trace > 0:
         ratio = np.trace(P) / reference_trace
         if ratio > GROWTH_LIMIT:
-            problems.append(f'{name}: growing without bound (trace {ratio:.2e} times the '
-                            'reference; is the nominal model detectable?)')
-    return Health(not problems, tuple(problems))
+            found.append(('unbounded', f'{name}: growing without bound (trace {ratio:.2e} times '
+                          'the reference; is the nominal model detectable?)'))
+    return Health(not found, tuple(text for _, text in found), tuple(code for code, _ in found))

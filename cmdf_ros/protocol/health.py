@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from ..codec import health_bits
 from ..core.health import check_covariance
 from ..core.steady import unobservable_modes
 
@@ -11,10 +12,6 @@ GROWTH_FACTOR = 2.0
 With an undetectable nominal model, Tr(P) above this factor times its smallest value so far
 counts as growing without bound (the model says it will never stop).
 """
-
-
-_HEALTH_KEYS = (('NaN', 1), ('square', 1), ('symmetry', 2), ('positive definite', 4),
-                ('without bound', 8))
 
 
 class CovarianceWatch:
@@ -39,12 +36,8 @@ class CovarianceWatch:
     def check(self, P):
         """Return (bits, text) for P: 0 and '' when healthy."""
         h = check_covariance(P, reference_trace=self.reference_trace, name=self.name)
-        bits = 0
+        bits = health_bits(h.codes)
         problems = list(h.problems)
-        for text in problems:
-            for key, bit in _HEALTH_KEYS:
-                if key in text:
-                    bits |= bit
         if bits & 1:
             return bits, '; '.join(problems)
         trace = float(np.trace(P))

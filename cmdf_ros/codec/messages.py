@@ -1,0 +1,366 @@
+"""The codec of each layout: encode to a message or bytes, decode and validate either."""
+
+import functools
+import math
+import struct
+from typing import NamedTuple
+
+import numpy as np
+
+from .layouts import CONSENSUS
+from .layouts import ESTIMATE
+from .layouts import HEADERS
+from .layouts import INDICES
+from .layouts import MEASUREMENT
+from .layouts import READY
+from .layouts import STEADY
+from .layouts import TRUTH
+from .names import COUNTER_NAMES
+from .names import ROLE_SENSOR
+from .names import STATS_NAMES
+from .wire import _deserialize
+from .wire import _finite
+from .wire import _integer
+from .wire import CodecError
+
+
+class _Codec:
+    """Shared plumbing: a subclass sets `_wire` and defines `_parts(...)` and `_parse`."""
+
+    def encode(self, *args):
+        """Return a Float64MultiArray (see the subclass's `_parts` for the arguments)."""
+        return self._wire.message(*self._parts(*args))
+
+    def encode_raw(self, *args):
+        """Return the same message serialized, for Publisher.publish(bytes) (no objects)."""
+        return self._wire.raw(*self._parts(*args))
+
+    def decode(self, msg, expect_sender=None):
+        """Decode a message object or its serialized bytes; raise CodecError on any mismatch."""
+        return self._parse(self._wire.data(msg, expect_sender), expect_sender)
+
+
+# Consensus ----------------------------------------------------------------------------------
+
+class Consensus(NamedTuple):
+    """One consensus message: sender's round-`rnd` (U^(rnd), V^(rnd), c^(rnd)) of `step`."""
+
+    step: int
+    rnd: int
+    sender: int
+    U: np.ndarray
+    V: np.ndarray
+    c: np.ndarray = None
+
+
+class ConsensusCodec(_Codec):
+    """
+    ``consensus`` messages of state size n: encode(step, round, sender, U, V, c=None).
+
+    `max_sender` is N, the number of sensors (the length of c); c=None sends e_sender.
+    """
+
+    def __init__(self, n, max_sender):
+        """Prebuild the layout, shared by every message of this size."""
+        self.n = n = int(n)
+        self.max_sender = int(max_sender)
+        self._wire = w = CONSENSUS.resolve(n=n, N=self.max_sender)
+        # Row s is e_s, c^(0) of sender s, built once: most messages carry one. Row 0 (no
+        # such sender) is all zeros.
+        units = np.eye(self.max_sender + 1)[:, 1:]
+        units.setflags(write=False)
+        self._units = tuple(units)
+        self._unpack = struct.Struct(f'<{w.count}d').unpack_from
+        self._offset = len(w.prefix)
+        self._U, self._V, self._c = (w.slices[lab] for lab in ('U', 'V', 'c'))
+
+    def decode(self, msg, expect_sender=None):
+        """Decode a message object or its serialized bytes; raise CodecError on any mismatch."""
+        w = self._wire
+        if type(msg) is bytes and len(msg) == w.nbytes and msg.startswith(w.prefix):
+            # The hot path (one per in-neighbour and round): plain floats test faster.
+            values = self._unpack(msg, self._offset)
+            data = np.frombuffer(msg, dtype=np.float64, offset=self._offset)
+        else:
+            data = w.data(msg, expect_sender)
+            values = data.tolist()
+        step, rnd, sender = values[:3]
+        # One test for the common case; w.header only when it fails, to name what is wrong.
+        if (step >= 1 and rnd >= 0 and step.is_integer() and rnd.is_integer()
+                and (sender == expect_sender if expect_sender is not None
+                     else sender.is_integer() and 0 <= sender <= self.max_sender)):
+            step, rnd, sender = int(step), int(rnd), int(sender)
+        else:
+            step, rnd, sender = w.header(data, expect_sender)
+        if not all(map(math.isfinite, values[w.body])):
+            raise CodecError('consensus', 'U/V/c', 'contains NaN or Inf', sender)
+        return Consensus(step, rnd, sender, data[self._U].reshape(self.n, self.n),
+                         data[self._V], data[self._c])
+
+    def _unit(self, sender, c):
+        if c is not None:
+            return c
+        return self._units[int(sender) if 1 <= sender <= self.max_sender else 0]
+
+    def _parts(self, step, rnd, sender, U, V, c=None):
+        return (step, rnd, sender), U, V, self._unit(sender, c)
+
+    def encode_raw(self, step, rnd, sender, U, V, c=None):
+        """Return the serialized message (the hot path: no concatenation, no objects)."""
+        out = self._wire.raw((step, rnd, sender), U, V, self._unit(sender, c))
+        if len(out) != self._wire.nbytes:
+            raise CodecError('consensus', 'U/V/c', f'expected {self.n}x{self.n}, {self.n} and '
+                             f'{self.max_sender} values', sender)
+        return out
+
+
+# Measurement --------------------------------------------------------------------------------
+
+class Measurement(NamedTuple):
+    """y_{sender, step}."""
+
+    step: int
+    sender: int
+    y: np.ndarray
+
+
+class MeasurementCodec(_Codec):
+    """``measurement`` messages of one sensor (m values): encode(step, y)."""
+
+    def __init__(self, m, sender):
+        """Prebuild the layout of sensor `sender` whose measurements have m values."""
+        self.m = int(m)
+        self.sender = int(sender)
+        self._wire = MEASUREMENT.resolve(m_i=self.m)
+
+    def _parts(self, step, y):
+        return (step, self.sender), y
+
+    def decode(self, msg, expect_sender=None):
+        """Decode; the sender must be this codec's sensor."""
+        return self._parse(self._wire.data(msg, self.sender), self.sender)
+
+    def _parse(self, data, expect_sender):
+        step, sender = self._wire.header(data, self.sender)
+        y = data[self._wire.body]
+        _finite(y, 'measurement', 'y', sender)
+        return Measurement(step, sender, y.copy())
+
+
+# Truth --------------------------------------------------------------------------------------
+
+class Truth(NamedTuple):
+    """The plant's ground truth x_k and every sensor's measurement y_{i,k}."""
+
+    step: int
+    x: np.ndarray
+    ys: tuple
+
+
+class TruthCodec(_Codec):
+    """``truth`` messages, state size n, measurement sizes ms[i - 1]: encode(step, x, ys)."""
+
+    def __init__(self, n, ms):
+        """Prebuild the layout for state size n and the sensors' measurement sizes."""
+        self.n = int(n)
+        self.ms = tuple(int(m) for m in ms)
+        self._N = len(self.ms)
+        self._wire = TRUTH.resolve(n=self.n, ms=self.ms)
+
+    def _parts(self, step, x, ys):
+        return ((step, self._N), x, *ys)
+
+    def _parse(self, data, expect_sender):
+        w = self._wire
+        step, _ = w.header(data)
+        _finite(data[w.body], 'truth', 'x/y', None)
+        seg = w.view(data)
+        return Truth(step, seg['x'].copy(),
+                     tuple(seg[f'y{i}'].copy() for i in range(1, self._N + 1)))
+
+
+# Estimate -----------------------------------------------------------------------------------
+
+class Estimate(NamedTuple):
+    """A sensor's posterior x_{k|k}, Sigma^f_{k|k}, counters, publish time, c_i^(L), rejoin."""
+
+    step: int
+    sender: int
+    stamp: float
+    x: np.ndarray
+    sigma_f: np.ndarray
+    counters: dict
+    coefficients: np.ndarray = None
+    rejoin: tuple = (0, 0)
+    health: int = 0
+    missed: np.ndarray = None
+
+    def went_without(self):
+        """Return the ids of the in-neighbours its sender mixed without at some round."""
+        return _went_without(self.missed)
+
+
+def _went_without(missed):
+    return [] if missed is None else (np.flatnonzero(missed) + 1).tolist()
+
+
+def _missed(data, sender):
+    """Return the ``missed`` segment, checked to be counts."""
+    if not ((data >= 0).all() and (data == np.floor(data)).all()):
+        raise CodecError('estimate', 'missed', 'not all counts (integers >= 0): '
+                         f'{data.tolist()}', sender)
+    return data
+
+
+class EstimateCodec(_Codec):
+    """
+    ``estimate`` messages of state size n.
+
+    encode(step, sender, stamp, x, sigma_f, counters, coefficients=None, rejoin=(0, 0),
+    health=0, missed=None); `max_sender` is N (the length of coefficients and missed; None
+    sends zeros: unknown coefficients, nobody missed).
+    """
+
+    def __init__(self, n, max_sender):
+        """Prebuild the layout."""
+        self.n = int(n)
+        self.max_sender = int(max_sender)
+        self._wire = ESTIMATE.resolve(n=self.n, N=self.max_sender)
+        self._zeros = np.zeros(self.max_sender)
+        # Everything from the stamp on must be finite (step and sender are checked as ints).
+        self._stamp_on = slice(HEADERS['estimate'].index('stamp'), None)
+
+    def _parts(self, step, sender, stamp, x, sigma_f, counters, coefficients=None,
+               rejoin=(0, 0), health=0, missed=None):
+        # `counters` maps every name of COUNTER_NAMES to a count.
+        zeros = self._zeros
+        return ((step, sender, stamp), x, sigma_f, [float(counters[c]) for c in COUNTER_NAMES],
+                zeros if coefficients is None else coefficients, (rejoin[0], rejoin[1]), health,
+                zeros if missed is None else missed)
+
+    def decode_header(self, msg, expect_sender=None):
+        """Return (step, sender) only: the layout and header are checked, the body is not."""
+        step, sender, _ = self._wire.header(self._wire.data(msg, expect_sender), expect_sender)
+        return step, sender
+
+    def decode_liveness(self, msg, expect_sender=None):
+        """Return (step, sender, went_without): the header and ``missed`` only (the plant)."""
+        data = self._wire.data(msg, expect_sender)
+        step, sender, _ = self._wire.header(data, expect_sender)
+        return step, sender, _went_without(_missed(data[self._wire.slices['missed']], sender))
+
+    def _parse(self, data, expect_sender):
+        step, sender, stamp = self._wire.header(data, expect_sender)
+        _finite(data[self._stamp_on], 'estimate', 'x/sigma_f/counters', sender)
+        at = self._wire.slices
+        source, since = data[at['rejoin']].tolist()
+        rejoin = (_integer(source, 'estimate', 'rejoin', sender, 0, self.max_sender),
+                  _integer(since, 'estimate', 'rejoin', sender, 0))
+        health = _integer(data[at['health']][0], 'estimate', 'health', sender, 0)
+        missed = _missed(data[at['missed']], sender)
+        return Estimate(step, sender, stamp, data[at['x']].copy(),
+                        data[at['sigma_f']].reshape(self.n, self.n).copy(),
+                        dict(zip(COUNTER_NAMES, map(int, data[at['counters']].tolist()))),
+                        data[at['coefficients']].copy(), rejoin, health, missed.copy())
+
+
+# Indices ------------------------------------------------------------------------------------
+
+class Indices(NamedTuple):
+    """The monitor's analytic Sigma, Sigma^f, Sigma^t of one sensor and step, and its stats."""
+
+    step: int
+    sender: int
+    sigma: np.ndarray
+    sigma_f: np.ndarray
+    sigma_t: np.ndarray
+    stats: dict
+
+
+class IndicesCodec(_Codec):
+    """``indices`` messages: encode(step, sender, sigma, sigma_f, sigma_t, stats)."""
+
+    def __init__(self, n, max_sender):
+        """Prebuild the layout."""
+        self.n = int(n)
+        self.max_sender = int(max_sender)
+        self._wire = w = INDICES.resolve(n=self.n, N=self.max_sender)
+        self._matrices = w.span('sigma', 'sigma_t')
+
+    def _parts(self, step, sender, sigma, sigma_f, sigma_t, stats):
+        # `stats` maps every name of STATS_NAMES to a number (NaN allowed).
+        return (step, sender), sigma, sigma_f, sigma_t, [float(stats[s]) for s in STATS_NAMES]
+
+    def _parse(self, data, expect_sender):
+        w = self._wire
+        step, sender = w.header(data, expect_sender)
+        _finite(data[self._matrices], 'indices', 'sigma/sigma_f/sigma_t', sender)
+        at, n = w.slices, self.n
+        return Indices(step, sender, data[at['sigma']].reshape(n, n).copy(),
+                       data[at['sigma_f']].reshape(n, n).copy(),
+                       data[at['sigma_t']].reshape(n, n).copy(),
+                       dict(zip(STATS_NAMES, data[at['stats']].tolist())))
+
+
+# Steady state -------------------------------------------------------------------------------
+
+class SteadyCodec:
+    """Pack and unpack the latched ``steady`` message (all sensors at once)."""
+
+    name = 'steady'
+
+    def __init__(self, N, n):
+        """Prebuild both layouts: with a steady state, and the empty one without."""
+        self.N = int(N)
+        self.n = int(n)
+        self._wires = (STEADY.resolve(N=self.N, n=self.n, empty=True),
+                       STEADY.resolve(N=self.N, n=self.n))
+
+    def encode(self, steady=None):
+        """Return the message for a core `SteadyState`, or the 'not available' message."""
+        available = steady is not None
+        parts = [(self.N, self.n, available)]
+        if available:
+            parts += [getattr(steady, seg.label) for seg in STEADY.segments]
+        return self._wires[available].message(*parts)
+
+    def decode(self, msg):
+        """Return None (not available) or {key: (N, n, n) array, 'trace_bound': (N, 2)}."""
+        if isinstance(msg, bytes):
+            msg = _deserialize(msg, self.name, None)
+        dims, size = msg.layout.dim, len(STEADY.header)
+        if not dims or dims[0].label != 'header' or dims[0].size != size or len(msg.data) < size:
+            raise CodecError(self.name, 'header', f'missing or not {size} values')
+        # `available` decides which layout the rest must have, so it is checked first.
+        i, f = next((i, f) for i, f in enumerate(STEADY.header) if f.name == 'available')
+        available = _integer(msg.data[i], self.name, f.name, None, f.lo, f.hi)
+        w = self._wires[available]
+        data = w.data(msg, None)
+        w.header(data)
+        if not available:
+            return None
+        _finite(data[w.body], self.name, 'matrices', None)
+        seg = w.view(data)
+        return {s.label: seg[s.label].copy() for s in STEADY.segments}
+
+
+# Ready flag ---------------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=None)
+def _ready(max_sender):
+    return READY.resolve(N=max_sender)
+
+
+def encode_ready(role, sender):
+    """Return the ready flag of a sensor (role 1, its id) or of the monitor (role 2, 0)."""
+    return _ready(None).message((role, sender))
+
+
+def decode_ready(msg, max_sender):
+    """Return (role, sender) of a ready flag; raise CodecError on any mismatch."""
+    w = _ready(max_sender)
+    role, sender = w.header(w.data(msg, None))
+    if (role == ROLE_SENSOR) != (sender >= 1):
+        raise CodecError('ready', 'header.sender',
+                         f'{sender} is not valid for role {role}', sender)
+    return role, sender
