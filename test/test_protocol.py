@@ -291,12 +291,12 @@ def test_verdict_levels():
     assert level == codec.ERROR and 'inconsistent' in text
     assert reporting.verdict(sigma_f_error=float('nan'), sigma_f_rtol=1e-6)[0] == codec.ERROR
     level, text = reporting.verdict(sigma_f_error=1e-12, sigma_f_rtol=1e-6,
-                                     faults={'dropped': 2})
+                                    faults={'dropped': 2})
     assert level == codec.WARN and 'dropped=2' in text
     assert reporting.verdict(sigma_f_error=0.0, sigma_f_rtol=1e-6,
-                              overconfident=True)[0] == codec.WARN
+                             overconfident=True)[0] == codec.WARN
     assert reporting.verdict(sigma_f_error=0.0, sigma_f_rtol=1e-6,
-                              relation='Sigma <= Sigma^f') == (
+                             relation='Sigma <= Sigma^f') == (
         codec.OK, 'ok (Sigma <= Sigma^f)')
     assert set(codec.FAULT_COUNTERS) == set(codec.COUNTER_NAMES) - {'rounds', 'future'}
 
