@@ -15,6 +15,7 @@ EXECUTABLES = {
     'sensor': 'cmdf_ros.nodes.sensor',
     'sensor_group': 'cmdf_ros.nodes.sensor_group',
     'monitor': 'cmdf_ros.nodes.monitor',
+    'drivers': 'cmdf_ros.nodes.drivers',
     'cmdf-analyze': 'cmdf_ros.tools.analyze',
     'cmdf-launch': 'cmdf_ros.tools.launch',
     'cmdf-echo': 'cmdf_ros.tools.echo',

@@ -72,7 +72,7 @@ class Injector(Node):
 
     def _on_ready(self, msg):
         try:
-            role, sender = codec.decode_ready(msg, self.N)
+            role, sender = codec.decode_ready(msg, self.N)[:2]
         except codec.CodecError:
             return
         if role == codec.ROLE_SENSOR:

@@ -509,3 +509,78 @@ def test_table_formatting():
     assert tables.p_value(3e-15) == 'p<1e-12'
     text = tables.table(['a', 'name'], [[1.5, 'x'], [10, 'long text']])
     assert text.splitlines()[2:] == ['1.5  x', ' 10  long text']
+
+
+# scenarios without the actual covariances ------------------------------------------------------
+
+ROBOTS = str(SCENARIOS / 'robots_gps.yaml')
+
+
+def nominal_only(tmp_path):
+    """Write robots_gps without q_actual and without any R; return the path."""
+    data = yaml.safe_load(pathlib.Path(ROBOTS).read_text())
+    del data['model']['constant_velocity']['q_actual']
+    for sensor in data['sensors']:
+        del sensor['R']
+    return write_yaml(tmp_path / 'real.yaml', data)
+
+
+def test_check_robots_gps(capsys):
+    """The shipped real-sensor example checks with exit 0 and says the actuals are given."""
+    assert analyze.main(['check', ROBOTS]) == 0
+    out, err = capsys.readouterr()
+    assert err == ''
+    assert 'actual covariances: given' in out
+    doc = run_json(capsys, 'check', ROBOTS)
+    assert doc['actual_covariances'] == {'given': True, 'missing': [], 'missing_text': ''}
+    assert doc['assumption4']['holds']
+
+
+def test_check_without_actual_covariances(capsys, tmp_path):
+    """The check works and says that the actual covariances are unknown."""
+    path = nominal_only(tmp_path)
+    assert analyze.main(['check', path]) == 0
+    out, err = capsys.readouterr()
+    assert err == ''
+    assert ('actual covariances: unknown (not given: model.Q and sensors[1..4].R)'
+            in out.splitlines())
+    doc = run_json(capsys, 'check', path)
+    assert doc['actual_covariances']['given'] is False
+    assert doc['actual_covariances']['missing'] == [
+        'model.Q', 'sensors[1].R', 'sensors[2].R', 'sensors[3].R', 'sensors[4].R']
+
+
+@pytest.mark.parametrize('command, extra', [
+    ('indices', []), ('sweep-L', []), ('montecarlo', ['--runs', '5', '--no-progress']),
+    ('plot-k', ['--plot', 'never.png']),
+])
+def test_commands_that_need_the_actual_covariances(capsys, tmp_path, command, extra):
+    """One line naming the command and what is missing, exit 2, nothing on stdout."""
+    path = nominal_only(tmp_path)
+    rc, out, err = run_error(capsys, command, path, *extra)
+    assert rc == 2 and out == ''
+    assert_one_line_error(err)
+    assert err.strip() == (f'cmdf-analyze: error: {path}: {command}: needs the actual '
+                           'covariances; model.Q and sensors[1..4].R are not given')
+    assert not (tmp_path / 'never.png').exists()
+
+
+def test_steady_without_actual_covariances_gives_sigma_f(capsys, tmp_path):
+    """The steady command reports the nominal steady state only; the rest is null in JSON."""
+    path = nominal_only(tmp_path)
+    doc = run_json(capsys, 'steady', path)
+    full = run_json(capsys, 'steady', ROBOTS)
+    assert doc['actual_covariances'] is False and full['actual_covariances'] is True
+    assert doc['missing_text'] == 'model.Q and sensors[1..4].R'
+    for mine, theirs in zip(doc['sensors'], full['sensors']):
+        assert mine['id'] == theirs['id']
+        np.testing.assert_allclose(mine['sigma_f_prior'], theirs['sigma_f_prior'], rtol=1e-12)
+        np.testing.assert_allclose(mine['sigma_f'], theirs['sigma_f'], rtol=1e-12)
+        assert mine['sigma_prior'] is None and mine['sigma_t_prior'] is None
+        assert mine['trace_bound'] is None
+    assert analyze.main(['steady', path]) == 0
+    out, err = capsys.readouterr()
+    assert err == ''
+    assert 'nominal steady state at L=3' in out
+    assert out.strip().endswith('need the actual covariances (not given: model.Q and '
+                                'sensors[1..4].R)')

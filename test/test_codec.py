@@ -141,8 +141,15 @@ def test_steady_available_and_not():
 
 def test_ready_flag():
     """Role and sender of a ready flag; a sensor must have an id, the monitor 0."""
-    assert codec.decode_ready(codec.encode_ready(codec.ROLE_SENSOR, 4), 5) == (1, 4)
-    assert codec.decode_ready(codec.encode_ready(codec.ROLE_MONITOR, 0), 5) == (2, 0)
+    assert codec.decode_ready(codec.encode_ready(codec.ROLE_SENSOR, 4), 5) == (1, 4, 0, 0)
+    assert codec.decode_ready(codec.encode_ready(codec.ROLE_MONITOR, 0), 5) == (2, 0, 0, 0)
+    got = codec.decode_ready(codec.encode_ready(codec.ROLE_SENSOR, 4, ready_step=12, started=9),
+                             5)
+    assert got == codec.Ready(role=1, sender=4, ready_step=12, started=9)
+    assert (got.ready_step, got.started) == (12, 9)
+    for bad, field in (({'ready_step': -1}, 'ready_step'), ({'started': 2.5}, 'started')):
+        with pytest.raises(codec.CodecError, match=rf'^ready\.header\.{field}'):
+            codec.decode_ready(codec.encode_ready(codec.ROLE_SENSOR, 4, **bad), 5)
     with pytest.raises(codec.CodecError, match='ready.header.sender'):
         codec.decode_ready(codec.encode_ready(codec.ROLE_MONITOR, 3), 5)
     with pytest.raises(codec.CodecError, match='ready.header.sender'):
@@ -317,7 +324,9 @@ def test_estimate_offsets_match_a_hand_built_message():
     C = len(COUNTER_NAMES)
     hand = _by_hand(('header', [7, 2, 12.5], 3), ('x', [1, 2], 2), ('sigma_f', [3, 4, 5, 6], 2),
                     ('counters', range(10, 10 + C), C), ('coefficients', [0.1, 0.2, 0.7], 3),
-                    ('rejoin', [1, 5], 2), ('health', [4], 1), ('missed', [0, 2, 0], 3))
+                    ('rejoin', [1, 5], 2), ('health', [4], 1), ('missed', [0, 2, 0], 3),
+                    ('y', [], 0), ('used', [0, 0], 2), ('innovation', [], 0),
+                    ('innovation_cov', [], 0))
     e = codec.EstimateCodec(2, 3)
     counters = dict(zip(COUNTER_NAMES, range(10, 10 + C)))
     args = (7, 2, 12.5, [1, 2], [[3, 4], [5, 6]], counters, [0.1, 0.2, 0.7], (1, 5), 4,
@@ -330,6 +339,92 @@ def test_estimate_offsets_match_a_hand_built_message():
         assert got.counters == counters and got.coefficients.tolist() == [0.1, 0.2, 0.7]
         assert got.rejoin == (1, 5) and got.health == 4 and got.went_without() == [2]
         assert e.decode_header(msg, 2) == (7, 2) and e.decode_liveness(msg, 2) == (7, 2, [2])
+        assert got.y is got.y_stamp is got.innovation is got.innovation_cov is None
+
+
+def _measured_estimate():
+    """Return (codec with m = 2, positional args, measurement keywords, hand-built message)."""
+    C = len(COUNTER_NAMES)
+    e = codec.EstimateCodec(2, 3, m=2)
+    args = (7, 2, 12.5, [1, 2], [[3, 4], [5, 6]], dict.fromkeys(COUNTER_NAMES, 1),
+            [0.1, 0.2, 0.7], (0, 0), 0, [0, 0, 0])
+    kw = dict(y=[0.5, -1.5], y_stamp=1797073999.25, innovation=[0.25, -0.75],
+              innovation_cov=[[2.0, 0.5], [0.5, 3.0]])
+    hand = _by_hand(('header', [7, 2, 12.5], 3), ('x', [1, 2], 2), ('sigma_f', [3, 4, 5, 6], 2),
+                    ('counters', [1] * C, C), ('coefficients', [0.1, 0.2, 0.7], 3),
+                    ('rejoin', [0, 0], 2), ('health', [0], 1), ('missed', [0, 0, 0], 3),
+                    ('y', [0.5, -1.5], 2), ('used', [1, 1797073999.25], 2),
+                    ('innovation', [0.25, -0.75], 2), ('innovation_cov', [2, 0.5, 0.5, 3], 2))
+    return e, args, kw, hand
+
+
+def test_estimate_measurement_segments_match_a_hand_built_message():
+    """y, used, innovation and innovation_cov of the sender's m are where the layout says."""
+    e, args, kw, hand = _measured_estimate()
+    ser = _same_wire(e.encode(*args, **kw), e.encode_raw(*args, **kw), hand)
+    for msg in (hand, ser, e.encode_raw(*args, **kw)):
+        got = e.decode(msg, 2)
+        assert got.y.tolist() == [0.5, -1.5] and got.y_stamp == 1797073999.25
+        assert got.innovation.tolist() == [0.25, -0.75]
+        assert got.innovation_cov.tolist() == [[2.0, 0.5], [0.5, 3.0]]
+        assert got.x.tolist() == [1, 2] and got.went_without() == []
+    described = codec.describe(hand)
+    assert described['used'] == [1.0, 1797073999.25]
+    assert described['innovation_cov'] == [[2.0, 0.5], [0.5, 3.0]]
+    unused = e.decode(e.encode_raw(*args), 2)
+    assert unused.y is unused.y_stamp is unused.innovation is unused.innovation_cov is None
+    assert codec.describe(e.encode(*args))['used'] == [0.0, 0.0]
+    assert e.decode(e.encode_raw(*args, **{**kw, 'y_stamp': None}), 2).y_stamp == 0.0
+
+
+def test_estimate_raw_bytes_take_the_fast_path(monkeypatch):
+    """The codec's own bytes, measurement included, are read without deserializing."""
+    e, args, kw, _ = _measured_estimate()
+    raw = e.encode_raw(*args, **kw)
+
+    def refuse(*_):
+        raise AssertionError('the slow path was taken')
+
+    monkeypatch.setattr('cmdf_ros.codec.wire._deserialize', refuse)
+    assert e.decode(raw, 2).y.tolist() == [0.5, -1.5]
+    with pytest.raises(AssertionError, match='slow path'):
+        codec.EstimateCodec(2, 3, m=1).decode(raw, 2)
+
+
+def test_estimate_measurement_rejects_inconsistent_values():
+    """Flag, stamp, sizes and the zeros of 'no measurement' are checked both ways."""
+    e, args, kw, hand = _measured_estimate()
+
+    def with_data(**values):
+        data = list(hand.data)
+        for label, seg in values.items():
+            start = sum(d.size for d in hand.layout.dim[:labels.index(label)])
+            data[start:start + len(seg)] = seg
+        return _mutated(hand, data=data)
+
+    labels = [d.label for d in hand.layout.dim]
+    for values, problem in (({'used': [2, 0]}, r'used from sender 2: 2 not in 0\.\.1'),
+                            ({'used': [0, 0]}, r'used from sender 2: 0 \(no measurement\)'),
+                            ({'used': [1, -3.0]}, r'used from sender 2: stamp -3\.0 < 0'),
+                            ({'rejoin': [0.5, 0]}, r'rejoin from sender 2: not an integer'),
+                            ({'header': [7, 2, np.nan]}, r'header\.stamp from sender 2: con'),
+                            ({'innovation': [np.inf]}, 'innovation from sender 2: contains NaN')):
+        with pytest.raises(codec.CodecError, match=rf'^estimate\.{problem}'):
+            e.decode(with_data(**values), 2)
+    for decode in (codec.EstimateCodec(2, 3).decode, codec.EstimateCodec(2, 3, m=3).decode):
+        with pytest.raises(codec.CodecError, match=r'^estimate\.y from sender 2: expected'):
+            decode(hand, 2)
+    # header, x, sigma_f, counters, coefficients, rejoin, health, missed, y, used,
+    # innovation, innovation_cov: for n = 2, N = 3, m = 2, and one value of y short.
+    full = 3 + 2 + 4 + len(codec.COUNTER_NAMES) + 3 + 2 + 1 + 3 + 2 + 2 + 2 + 4
+    for encode in (e.encode, e.encode_raw):
+        with pytest.raises(codec.CodecError, match=rf'^estimate\.data from sender 2: {full - 1} '
+                           rf'values for n = 2, N = 3, m = 2 \(expected {full}\)'):
+            encode(*args, **{**kw, 'y': [1.0]})
+        with pytest.raises(ValueError, match='y needs its innovation'):
+            encode(*args, y=[1.0, 2.0])
+        with pytest.raises(ValueError, match='an innovation without the measurement'):
+            encode(*args, innovation=[1.0, 2.0])
 
 
 def test_indices_and_steady_offsets_match_hand_built_messages():
@@ -369,9 +464,14 @@ def test_indices_and_steady_offsets_match_hand_built_messages():
 
 def test_ready_matches_a_hand_built_message():
     """The ready flag is a header alone: role, then sender."""
-    hand = _by_hand(('header', [1, 4], 2))
+    hand = _by_hand(('header', [1, 4, 0, 0], 4))
     assert codec.encode_ready(codec.ROLE_SENSOR, 4) == hand
-    assert codec.decode_ready(hand, 5) == (1, 4) and codec.identify(hand) == 'ready'
+    assert codec.decode_ready(hand, 5) == (1, 4, 0, 0) and codec.identify(hand) == 'ready'
+    hand = _by_hand(('header', [2, 0, 30, 25], 4))
+    assert codec.encode_ready(codec.ROLE_MONITOR, 0, 30, 25) == hand
+    assert codec.decode_ready(hand, 5) == (2, 0, 30, 25)
+    assert codec.describe(hand) == {'layout': 'ready', 'role': 2, 'sender': 0,
+                                    'ready_step': 30, 'started': 25}
 
 
 def test_docstring_and_headers_follow_the_declarations():
@@ -385,7 +485,7 @@ def test_docstring_and_headers_follow_the_declarations():
         'estimate': ('step', 'sender', 'stamp'),
         'indices': ('step', 'sender'),
         'steady': ('sensors', 'n', 'available'),
-        'ready': ('role', 'sender'),
+        'ready': ('role', 'sender', 'ready_step', 'started'),
     }
     for name, layout in codec.LAYOUTS.items():
         assert name in codec.layout_table() and layout.name == name

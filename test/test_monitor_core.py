@@ -27,14 +27,18 @@ def _cv2d():
     return load_scenario(os.path.join(SCENARIOS, 'cv2d.yaml'))
 
 
-def _estimate(s, k, i, x, P, missed=(), rejoin=(0, 0), coefficients=None, health=0):
+def _estimate(s, k, i, x, P, missed=(), rejoin=(0, 0), coefficients=None, health=0,
+              y=True):
+    """Return a decoded estimate; `y` True: a measurement was used (its value is not read)."""
     miss = np.zeros(s.N)
     for j in missed:
         miss[j - 1] = 1
     WL = phi_terms(s).WL
     c = WL[i - 1] if coefficients is None else np.asarray(coefficients, dtype=float)
+    m = s.sensors[i - 1].m
+    used = (np.zeros(m), 0.0, np.zeros(m), np.eye(m)) if y is True else (None,) * 4
     return codec.Estimate(k, i, 0.0, np.array(x), np.array(P), dict(ZERO_COUNTERS), c,
-                          tuple(rejoin), health, miss)
+                          tuple(rejoin), health, miss, *used)
 
 
 class Run:
@@ -275,3 +279,66 @@ def test_fault_counters_make_a_sensor_degraded_only_while_they_move():
     assert st4.values['dropped'] == 2
     [st4] = [st for st in core.statuses(11.0) if st.id == 4]
     assert 'degraded' not in st4.message
+
+
+def test_a_step_without_a_measurement_removes_that_sensors_terms():
+    """
+    Sensor 2 has no measurement at steps 2 and 4, sensor 5 none at step 3 (timing mode).
+
+    Every sensor's Sigma^f equals the P of the core's filters run on the same measurements
+    with None in those places; the network starts at step 101 (truth not needed).
+    """
+    s = _cv2d()
+    _, meas = simulate(s, 5, 11)
+    gaps = {(2, 2), (4, 2), (3, 5)}
+    meas = [[None if (k, i) in gaps else y for i, y in enumerate(ys, start=1)]
+            for k, ys in enumerate(meas, start=1)]
+    x, P = run_network(s, meas)
+    core = MonitorCore(s, 5, truth=False, record=True)
+    core.begin(101)
+    core.start(0.0)
+    out = []
+    for k in range(1, 6):
+        for i in range(1, s.N + 1):
+            out += core.add_estimate(_estimate(s, 100 + k, i, x[k - 1, i - 1], P[k - 1, i - 1],
+                                               y=(k, i) not in gaps), 0.0)
+    assert [r.k for r in out] == [101, 102, 103, 104, 105] and core.finished
+    for r in out:
+        np.testing.assert_allclose(r.sigma_f, P[r.k - 101], rtol=1e-10, atol=1e-14)
+        assert np.nanmax(r.stats['sigma_f_rel_err']) < 1e-10
+        assert r.row['truth'] is None and np.isnan(r.stats['sq_err']).all()
+    assert out[1].row['estimates']['2']['y'] is None
+    assert out[1].row['estimates']['1']['y'] is not None
+    # The terms really changed: the uninterrupted recursion differs at step 2.
+    ref = index_recursion(s, 2)
+    assert np.abs(out[1].sigma_f[1] - ref.sigma_f[1][1]).max() > 1e-6
+
+
+def test_without_the_actual_covariances_only_sigma_f_is_computed():
+    """A scenario without Q and R: Sigma^f as index_recursion gives it, Sigma and Sigma^t None."""
+    from cmdf_ros.core.scenario import parse_scenario
+
+    s = _cv2d()
+    data = s.to_dict()
+    data['model'].pop('Q', None)
+    for sensor in data['sensors']:
+        sensor.pop('R', None)
+    bare = parse_scenario(data)
+    assert not bare.has_actual
+    run = Run(steps=3)
+    core = MonitorCore(bare, 3, record=True)
+    core.start(0.0)
+    out = []
+    for k in (1, 2, 3):
+        out += core.add_truth(run.truth_msg(k), 0.0)
+        for i in range(1, s.N + 1):
+            out += core.add_estimate(run.est(k, i), 0.0)
+    ref = index_recursion(s, 3)
+    for r in out:
+        assert r.sigma is None and r.sigma_t is None
+        np.testing.assert_allclose(r.sigma_f, ref.sigma_f[r.k - 1], rtol=1e-12)
+        assert r.row['indices']['1']['sigma'] is None
+        assert np.isnan(r.stats['nees_t']).all() and np.isfinite(r.stats['nees']).all()
+    st = core.statuses(0.0)
+    assert all(x.level in (codec.OK, codec.WARN) for x in st)
+    assert np.isnan(st[0].values['trace_sigma']) and st[0].values['trace_sigma_f'] > 0

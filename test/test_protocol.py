@@ -298,7 +298,8 @@ def test_verdict_levels():
     assert reporting.verdict(sigma_f_error=0.0, sigma_f_rtol=1e-6,
                              relation='Sigma <= Sigma^f') == (
         codec.OK, 'ok (Sigma <= Sigma^f)')
-    assert set(codec.FAULT_COUNTERS) == set(codec.COUNTER_NAMES) - {'rounds', 'future'}
+    normal = {'rounds', 'future', 'superseded'}
+    assert set(codec.FAULT_COUNTERS) == set(codec.COUNTER_NAMES) - normal
 
 
 def test_coefficients_follow_the_weights_actually_used():

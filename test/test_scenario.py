@@ -18,7 +18,8 @@ import yaml
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / 'config' / 'scenarios'
 BROKEN = pathlib.Path(__file__).resolve().parent / 'scenarios_broken'
-SHIPPED = ('example1', 'case1', 'case2', 'case3a', 'case3b', 'case4', 'case5', 'cv2d')
+SHIPPED = ('example1', 'case1', 'case2', 'case3a', 'case3b', 'case4', 'case5', 'cv2d',
+           'robots_gps')
 ARRAYS = ('F', 'Q', 'Q_nominal', 'x0', 'P0', 'W')
 
 EXAMPLE1 = {
@@ -80,6 +81,40 @@ BROKEN_EXPECTED = {
     'model_not_mapping': ('model', 'expected a mapping with keys F, Q, Q_nominal, got list'),
     'top_level_list': (None, 'expected a mapping at the top level, got list'),
     'invalid_syntax': (None, 'invalid YAML at line 16'),
+    # The sections for real sensors: timing, constant_velocity, optional actual covariances,
+    # input, output.
+    'timing_period_zero': ('timing.period', 'must be > 0, got 0'),
+    'timing_epoch_nan': ('timing.epoch', 'must be finite, got nan'),
+    'timing_unknown_key': ('timing.epock', "did you mean 'epoch'?"),
+    'cv_with_f': ('model.F', 'not allowed with model.constant_velocity, which sets F'),
+    'cv_with_q_nominal': ('model.Q_nominal',
+                          'not allowed with model.constant_velocity, which sets Q_nominal'),
+    'cv_q_given_twice': ('model.Q', 'the actual Q is given twice'),
+    'cv_dims_zero': ('model.constant_velocity.dims', 'must be >= 1, got 0'),
+    'cv_dt_negative': ('model.constant_velocity.dt', 'must be > 0, got -0.1'),
+    'cv_q_zero': ('model.constant_velocity.q', 'must be > 0, got 0'),
+    'cv_unknown_key': ('model.constant_velocity.qactual', "did you mean 'q_actual'?"),
+    'actual_q_missing': ('model.Q', 'missing required field (sensors[1].R gives an actual '
+                         'covariance'),
+    'actual_r_missing': ('sensors[2].R', 'missing required field '
+                         '(model.constant_velocity.q_actual gives an actual covariance'),
+    'input_topic_invalid': ('sensors[1].input.topic',
+                            "not a valid ROS 2 topic name: character ' ' is not allowed"),
+    'input_topic_digit': ('sensors[2].input.topic', "name part '2d_target' starts with a digit"),
+    'input_type_short': ('sensors[1].input.type', 'write geometry_msgs/msg/PointStamped'),
+    'input_type_service': ('sensors[2].input.type', "a topic carries messages, not 'srv'"),
+    'input_field_invalid': ('sensors[2].input.fields[2]', 'not a field path'),
+    'input_fields_count': ('sensors[2].input.fields',
+                           'expected 2 fields, one per row of sensors[2].H (m = 2), got 3'),
+    'input_unknown_key': ('sensors[1].input.topc', "did you mean 'topic'?"),
+    'output_index_out_of_range': ('output.position[2]', 'state index 4 out of range'),
+    'output_index_twice': ('output.velocity[2]', 'state index 1 is listed twice'),
+    'output_index_overlap': ('output.velocity[1]', 'state index 2 is also in output.position'),
+    'output_too_many': ('output.position', 'expected a list of 1 to 3 state indices'),
+    'output_no_indices': ('output', 'expected position or velocity (or both)'),
+    'output_frame_missing': ('output.frame_id', 'missing required field'),
+    'output_frame_slash': ('output.frame_id', 'tf2 frame ids have no leading slash'),
+    'output_child_same_frame': ('output.child_frame_id', "equals frame_id 'map'"),
 }
 
 

@@ -24,13 +24,16 @@ consensus     header: 3, U: n x n, V: n, c: N                   step >= 1, round
 measurement   header: 2, y: m_i                                 step >= 1, sender >= 0
 truth         header: 2, x: n, y1: m_1, ..., yN: m_N            step >= 1, sensors = N
 estimate      header: 3, x: n, sigma_f: n x n, counters: C,     step >= 1, sender 0..N, stamp
-              coefficients: N, rejoin: 2, health: 1, missed: N
+              coefficients: N, rejoin: 2, health: 1,
+              missed: N, y: m_i, used: 2, innovation: m_i,
+              innovation_cov: m_i x m_i
 indices       header: 2, sigma, sigma_f, sigma_t: n x n each,   step >= 1, sender 0..N
               stats: S
 steady        header: 3, sigma_prior, sigma, sigma_f_prior,     sensors = N, n, available 0..1
               sigma_f, sigma_t_prior, sigma_t: N x n x n each,
               trace_bound: N x 2
-ready         header: 2                                         role 1..2, sender 0..N
+ready         header: 4                                         role 1..2, sender 0..N,
+                                                                ready_step >= 0, started >= 0
 ============  ================================================  ==================================
 
 - ``consensus.c`` is the sender's fusion coefficient vector c^(m) (c^(0) = e_sender), mixed
@@ -46,6 +49,13 @@ ready         header: 2                                         role 1..2, sende
   in-neighbour's pair did not come in time (or it was absent) and the sender's own pair stood
   in for it; the monitor takes it as evidence that the neighbour is down.
 - ``estimate.counters`` are the sensor's protocol counters, in the order of `COUNTER_NAMES`.
+- ``estimate.y`` is the measurement y_{i,k} the step used (the m_i values of the sender's
+  measurement), ``estimate.used`` is (1, the measurement's header stamp in seconds, 0 when
+  it had none) when a measurement was used and (0, 0) when none was,
+  ``estimate.innovation`` is y - H x_{k|k-1} and ``estimate.innovation_cov`` is
+  H Sigma^f_{k|k-1} H^T + R^u (row-major); without a measurement y, innovation and
+  innovation_cov are all zeros. The sizes are the sender's m_i, so a receiver needs one
+  codec per sender (`EstimateCodec` (n, N, m)); m = 0 leaves the three segments empty.
 - ``indices.stats`` are, in the order of `STATS_NAMES`: the relative Frobenius error of the
   reported Sigma^f against the analytic one, the squared error |x - x_hat|^2 of this step,
   the running mean squared error, the running mean NEES against the reported Sigma^f and
@@ -53,6 +63,9 @@ ready         header: 2                                         role 1..2, sende
 - ``steady.available`` is 0 when no steady state exists (then every segment after the
   header is empty).
 - ``ready.role`` is 1 for a sensor (sender = its id), 2 for the monitor (sender = 0).
+- ``ready.ready_step`` is the earliest step the sender could start at in a time-triggered
+  network (0 otherwise); ``ready.started`` is the step the network started at as the sender
+  knows it (0 before it started). `decode_ready` returns a `Ready`.
 
 Decoding validates the number and labels of the segments, their sizes against the receiver's
 scenario, the header values, the expected sender and that every value is finite, and raises
@@ -66,11 +79,24 @@ objects; bytes that do not match it (another writer's padding, a malformed messa
 deserialized and checked field by field, so the error still names the field. That slow path
 is the only one that imports rclpy: the codec itself does not need it.
 
+Beyond our own layouts, the codec translates the messages of other software: `inputs`
+reads a sensor's measurement from a real driver's header-stamped message (`check_input`,
+`Extractor`, `build_input`), `odometry` writes an estimate as nav_msgs/msg/Odometry, and
+`stamps` converts float seconds to builtin_interfaces/msg/Time and back for both.
+
 Modules: `names` (the named values on the wire), `wire` (a layout at given sizes, the shared
 checks, the generic splitter), `layouts` (the declarations), `messages` (one codec per
-layout). Everything public is re-exported here: use ``cmdf_ros.codec.<name>``.
+layout), `estimate` (the estimate's codec), `inputs`, `odometry`, `stamps`. Everything
+public is re-exported here: use ``cmdf_ros.codec.<name>``.
 """
 
+from .estimate import Estimate
+from .estimate import EstimateCodec
+from .inputs import build_input
+from .inputs import check_input
+from .inputs import check_inputs
+from .inputs import Extractor
+from .inputs import message_class
 from .layouts import describe
 from .layouts import Field
 from .layouts import HEADERS
@@ -83,12 +109,11 @@ from .messages import Consensus
 from .messages import ConsensusCodec
 from .messages import decode_ready
 from .messages import encode_ready
-from .messages import Estimate
-from .messages import EstimateCodec
 from .messages import Indices
 from .messages import IndicesCodec
 from .messages import Measurement
 from .messages import MeasurementCodec
+from .messages import Ready
 from .messages import SteadyCodec
 from .messages import Truth
 from .messages import TruthCodec
@@ -106,16 +131,24 @@ from .names import ROLE_SENSOR
 from .names import STATS_NAMES
 from .names import STEADY_KEYS
 from .names import WARN
+from .odometry import odometry
+from .odometry import odometry_values
+from .odometry import UNKNOWN_VARIANCE
+from .stamps import seconds_to_time
+from .stamps import split_seconds
+from .stamps import time_to_seconds
 from .wire import CodecError
 from .wire import labels
 from .wire import split
 from .wire import Wire
 
 __all__ = [
-    'CodecError', 'Consensus', 'ConsensusCodec', 'COUNTER_NAMES', 'decode_ready', 'describe',
-    'encode_ready', 'ERROR', 'Estimate', 'EstimateCodec', 'FAULT_COUNTERS', 'Field', 'HEADERS',
-    'HEALTH_BITS', 'health_bits', 'HEALTH_CODES', 'health_text', 'identify', 'Indices',
-    'IndicesCodec', 'labels', 'Layout', 'layout_table', 'LAYOUTS', 'LEVEL_NAMES',
-    'Measurement', 'MeasurementCodec', 'OK', 'ROLE_MONITOR', 'ROLE_SENSOR', 'Segment',
-    'split', 'STATS_NAMES', 'STEADY_KEYS', 'SteadyCodec', 'Truth', 'TruthCodec', 'WARN', 'Wire',
+    'build_input', 'check_input', 'check_inputs', 'CodecError', 'Consensus', 'ConsensusCodec',
+    'COUNTER_NAMES', 'decode_ready', 'describe', 'encode_ready', 'ERROR', 'Estimate',
+    'EstimateCodec', 'Extractor', 'FAULT_COUNTERS', 'Field', 'HEADERS', 'HEALTH_BITS',
+    'health_bits', 'HEALTH_CODES', 'health_text', 'identify', 'Indices', 'IndicesCodec', 'labels',
+    'Layout', 'layout_table', 'LAYOUTS', 'LEVEL_NAMES', 'Measurement', 'MeasurementCodec',
+    'message_class', 'odometry', 'odometry_values', 'OK', 'Ready', 'ROLE_MONITOR', 'ROLE_SENSOR',
+    'seconds_to_time', 'Segment', 'split', 'split_seconds', 'STATS_NAMES', 'STEADY_KEYS',
+    'SteadyCodec', 'time_to_seconds', 'Truth', 'TruthCodec', 'UNKNOWN_VARIANCE', 'WARN', 'Wire',
 ]

@@ -136,6 +136,10 @@ ESTIMATE = Layout('estimate', (_STEP, _SENDER, Field('stamp', real=True)), (
     Segment('rejoin', (2,)),
     Segment('health', (1,)),
     Segment('missed', ('N',)),
+    Segment('y', ('m_i',)),
+    Segment('used', (2,)),
+    Segment('innovation', ('m_i',)),
+    Segment('innovation_cov', ('m_i', 'm_i')),
 ))
 INDICES = Layout('indices', (_STEP, _SENDER), (
     Segment('sigma', ('n', 'n')),
@@ -147,7 +151,8 @@ STEADY = Layout('steady', (_SENSORS, Field('n', 'n', 'n'), Field('available', 0,
     *(Segment(key, ('N', 'n', 'n')) for key in STEADY_KEYS),
     Segment('trace_bound', ('N', 2)),
 ))
-READY = Layout('ready', (Field('role', ROLE_SENSOR, ROLE_MONITOR), Field('sender', 0, 'N')), ())
+READY = Layout('ready', (Field('role', ROLE_SENSOR, ROLE_MONITOR), Field('sender', 0, 'N'),
+                         Field('ready_step', 0), Field('started', 0)), ())
 
 LAYOUTS = {lay.name: lay for lay in (CONSENSUS, MEASUREMENT, TRUTH, ESTIMATE, INDICES, STEADY,
                                      READY)}

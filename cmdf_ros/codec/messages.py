@@ -8,36 +8,18 @@ from typing import NamedTuple
 import numpy as np
 
 from .layouts import CONSENSUS
-from .layouts import ESTIMATE
-from .layouts import HEADERS
 from .layouts import INDICES
 from .layouts import MEASUREMENT
 from .layouts import READY
 from .layouts import STEADY
 from .layouts import TRUTH
-from .names import COUNTER_NAMES
 from .names import ROLE_SENSOR
 from .names import STATS_NAMES
+from .wire import _Codec
 from .wire import _deserialize
 from .wire import _finite
 from .wire import _integer
 from .wire import CodecError
-
-
-class _Codec:
-    """Shared plumbing: a subclass sets `_wire` and defines `_parts(...)` and `_parse`."""
-
-    def encode(self, *args):
-        """Return a Float64MultiArray (see the subclass's `_parts` for the arguments)."""
-        return self._wire.message(*self._parts(*args))
-
-    def encode_raw(self, *args):
-        """Return the same message serialized, for Publisher.publish(bytes) (no objects)."""
-        return self._wire.raw(*self._parts(*args))
-
-    def decode(self, msg, expect_sender=None):
-        """Decode a message object or its serialized bytes; raise CodecError on any mismatch."""
-        return self._parse(self._wire.data(msg, expect_sender), expect_sender)
 
 
 # Consensus ----------------------------------------------------------------------------------
@@ -179,91 +161,6 @@ class TruthCodec(_Codec):
                      tuple(seg[f'y{i}'].copy() for i in range(1, self._N + 1)))
 
 
-# Estimate -----------------------------------------------------------------------------------
-
-class Estimate(NamedTuple):
-    """A sensor's posterior x_{k|k}, Sigma^f_{k|k}, counters, publish time, c_i^(L), rejoin."""
-
-    step: int
-    sender: int
-    stamp: float
-    x: np.ndarray
-    sigma_f: np.ndarray
-    counters: dict
-    coefficients: np.ndarray = None
-    rejoin: tuple = (0, 0)
-    health: int = 0
-    missed: np.ndarray = None
-
-    def went_without(self):
-        """Return the ids of the in-neighbours its sender mixed without at some round."""
-        return _went_without(self.missed)
-
-
-def _went_without(missed):
-    return [] if missed is None else (np.flatnonzero(missed) + 1).tolist()
-
-
-def _missed(data, sender):
-    """Return the ``missed`` segment, checked to be counts."""
-    if not ((data >= 0).all() and (data == np.floor(data)).all()):
-        raise CodecError('estimate', 'missed', 'not all counts (integers >= 0): '
-                         f'{data.tolist()}', sender)
-    return data
-
-
-class EstimateCodec(_Codec):
-    """
-    ``estimate`` messages of state size n.
-
-    encode(step, sender, stamp, x, sigma_f, counters, coefficients=None, rejoin=(0, 0),
-    health=0, missed=None); `max_sender` is N (the length of coefficients and missed; None
-    sends zeros: unknown coefficients, nobody missed).
-    """
-
-    def __init__(self, n, max_sender):
-        """Prebuild the layout."""
-        self.n = int(n)
-        self.max_sender = int(max_sender)
-        self._wire = ESTIMATE.resolve(n=self.n, N=self.max_sender)
-        self._zeros = np.zeros(self.max_sender)
-        # Everything from the stamp on must be finite (step and sender are checked as ints).
-        self._stamp_on = slice(HEADERS['estimate'].index('stamp'), None)
-
-    def _parts(self, step, sender, stamp, x, sigma_f, counters, coefficients=None,
-               rejoin=(0, 0), health=0, missed=None):
-        # `counters` maps every name of COUNTER_NAMES to a count.
-        zeros = self._zeros
-        return ((step, sender, stamp), x, sigma_f, [float(counters[c]) for c in COUNTER_NAMES],
-                zeros if coefficients is None else coefficients, (rejoin[0], rejoin[1]), health,
-                zeros if missed is None else missed)
-
-    def decode_header(self, msg, expect_sender=None):
-        """Return (step, sender) only: the layout and header are checked, the body is not."""
-        step, sender, _ = self._wire.header(self._wire.data(msg, expect_sender), expect_sender)
-        return step, sender
-
-    def decode_liveness(self, msg, expect_sender=None):
-        """Return (step, sender, went_without): the header and ``missed`` only (the plant)."""
-        data = self._wire.data(msg, expect_sender)
-        step, sender, _ = self._wire.header(data, expect_sender)
-        return step, sender, _went_without(_missed(data[self._wire.slices['missed']], sender))
-
-    def _parse(self, data, expect_sender):
-        step, sender, stamp = self._wire.header(data, expect_sender)
-        _finite(data[self._stamp_on], 'estimate', 'x/sigma_f/counters', sender)
-        at = self._wire.slices
-        source, since = data[at['rejoin']].tolist()
-        rejoin = (_integer(source, 'estimate', 'rejoin', sender, 0, self.max_sender),
-                  _integer(since, 'estimate', 'rejoin', sender, 0))
-        health = _integer(data[at['health']][0], 'estimate', 'health', sender, 0)
-        missed = _missed(data[at['missed']], sender)
-        return Estimate(step, sender, stamp, data[at['x']].copy(),
-                        data[at['sigma_f']].reshape(self.n, self.n).copy(),
-                        dict(zip(COUNTER_NAMES, map(int, data[at['counters']].tolist()))),
-                        data[at['coefficients']].copy(), rejoin, health, missed.copy())
-
-
 # Indices ------------------------------------------------------------------------------------
 
 class Indices(NamedTuple):
@@ -333,7 +230,7 @@ class SteadyCodec:
             raise CodecError(self.name, 'header', f'missing or not {size} values')
         # `available` decides which layout the rest must have, so it is checked first.
         i, f = next((i, f) for i, f in enumerate(STEADY.header) if f.name == 'available')
-        available = _integer(msg.data[i], self.name, f.name, None, f.lo, f.hi)
+        available = _integer(msg.data[i], self.name, f'header.{f.name}', None, f.lo, f.hi)
         w = self._wires[available]
         data = w.data(msg, None)
         w.header(data)
@@ -351,16 +248,30 @@ def _ready(max_sender):
     return READY.resolve(N=max_sender)
 
 
-def encode_ready(role, sender):
+class Ready(NamedTuple):
+    """
+    A ready flag: who sent it, and what it knows of the start.
+
+    ready_step: the earliest step the sender could start at in a time-triggered network (0
+    otherwise); started: the step the network started at as the sender knows it (0 before).
+    """
+
+    role: int
+    sender: int
+    ready_step: int = 0
+    started: int = 0
+
+
+def encode_ready(role, sender, ready_step=0, started=0):
     """Return the ready flag of a sensor (role 1, its id) or of the monitor (role 2, 0)."""
-    return _ready(None).message((role, sender))
+    return _ready(None).message((role, sender, ready_step, started))
 
 
 def decode_ready(msg, max_sender):
-    """Return (role, sender) of a ready flag; raise CodecError on any mismatch."""
+    """Return the `Ready` of a ready flag; raise CodecError on any mismatch."""
     w = _ready(max_sender)
-    role, sender = w.header(w.data(msg, None))
-    if (role == ROLE_SENSOR) != (sender >= 1):
+    ready = Ready(*w.header(w.data(msg, None)))
+    if (ready.role == ROLE_SENSOR) != (ready.sender >= 1):
         raise CodecError('ready', 'header.sender',
-                         f'{sender} is not valid for role {role}', sender)
-    return role, sender
+                         f'{ready.sender} is not valid for role {ready.role}', ready.sender)
+    return ready

@@ -1,7 +1,7 @@
 """The named values on the wire: counters, levels, health bits, stats, roles, steady keys."""
 
 COUNTER_NAMES = ('rounds', 'dropped', 'duplicate', 'stale', 'future', 'mixed', 'foreign',
-                 'malformed', 'degraded')
+                 'malformed', 'degraded', 'superseded', 'late')
 """
 Per-sensor protocol counters, in the order of the ``counters`` segment of an estimate.
 
@@ -13,9 +13,13 @@ mixed: a round whose buffered pairs carried another (step, round) than the one b
 (refused; impossible unless the buffering is broken). foreign: a sender that is not an
 in-neighbour, a round >= L, or a step implausibly far ahead. malformed: messages that failed
 to decode. degraded: rounds completed at the deadline without every in-neighbour.
+Time-triggered steps only: superseded: measurements replaced by a later one of the same
+window (normal for a driver faster than the period, not a fault); late: measurements that
+came after their step had started (the transport delay exceeded the allowance); a window
+without any measurement counts as dropped.
 """
 
-FAULT_COUNTERS = tuple(c for c in COUNTER_NAMES if c not in ('rounds', 'future'))
+FAULT_COUNTERS = tuple(c for c in COUNTER_NAMES if c not in ('rounds', 'future', 'superseded'))
 """The counters that stay zero in normal operation."""
 
 OK, WARN, ERROR = 0, 1, 2

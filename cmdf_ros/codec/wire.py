@@ -104,7 +104,9 @@ class Wire:
         self._count = len(self.fields)
         self._head = struct.Struct(f'<{self._count}d')
         self._ident = next((i for i, f in enumerate(self.fields) if f.ident), None)
-        self._integers = [(i, f) for i, f in enumerate(self.fields)
+        self._ident_path = None if self._ident is None else (
+            f'header.{self.fields[self._ident].name}')
+        self._integers = [(i, f, f'header.{f.name}') for i, f in enumerate(self.fields)
                           if not (f.real or f.ident)]
 
     def span(self, first, last):
@@ -158,14 +160,14 @@ class Wire:
         sender = None
         if self._ident is not None:
             f = self.fields[self._ident]
-            values[self._ident] = sender = _integer(values[self._ident], self.name, f.name,
-                                                    expect_sender, f.lo, f.hi)
+            values[self._ident] = sender = _integer(values[self._ident], self.name,
+                                                    self._ident_path, expect_sender, f.lo, f.hi)
             if expect_sender is not None and sender != expect_sender:
-                raise CodecError(self.name, f'header.{f.name}',
+                raise CodecError(self.name, self._ident_path,
                                  f'{sender} published on the topic of sensor {expect_sender}',
                                  expect_sender)
-        for i, f in self._integers:
-            values[i] = _integer(values[i], self.name, f.name, sender, f.lo, f.hi)
+        for i, f, path in self._integers:
+            values[i] = _integer(values[i], self.name, path, sender, f.lo, f.hi)
         return values
 
 
@@ -194,14 +196,14 @@ def _check_dims(msg, layout_name, expected, sender):
 
 
 def _integer(value, layout_name, field, sender, lo=None, hi=None):
-    """Return a value as int, checking that it is integral and in [lo, hi] ('header.<field>')."""
+    """Return a value as int, checking that it is integral and in [lo, hi] (`field`: its path)."""
     value = float(value)
     if not math.isfinite(value) or value != math.floor(value):
-        raise CodecError(layout_name, f'header.{field}', f'not an integer: {value!r}', sender)
+        raise CodecError(layout_name, field, f'not an integer: {value!r}', sender)
     out = int(value)
     if (lo is not None and out < lo) or (hi is not None and out > hi):
         bounds = f'{lo}..{hi}' if hi is not None else f'>= {lo}'
-        raise CodecError(layout_name, f'header.{field}', f'{out} not in {bounds}', sender)
+        raise CodecError(layout_name, field, f'{out} not in {bounds}', sender)
     return out
 
 
@@ -241,3 +243,19 @@ def split(msg, layout_name='message', sender=None):
         raise CodecError(layout_name, 'data',
                          f'segments cover {pos} values but data has {data.size}', sender)
     return out
+
+
+class _Codec:
+    """Shared plumbing: a subclass sets `_wire` and defines `_parts(...)` and `_parse`."""
+
+    def encode(self, *args, **kwargs):
+        """Return a Float64MultiArray (see the subclass's `_parts` for the arguments)."""
+        return self._wire.message(*self._parts(*args, **kwargs))
+
+    def encode_raw(self, *args, **kwargs):
+        """Return the same message serialized, for Publisher.publish(bytes) (no objects)."""
+        return self._wire.raw(*self._parts(*args, **kwargs))
+
+    def decode(self, msg, expect_sender=None):
+        """Decode a message object or its serialized bytes; raise CodecError on any mismatch."""
+        return self._parse(self._wire.data(msg, expect_sender), expect_sender)

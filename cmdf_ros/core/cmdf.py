@@ -10,6 +10,10 @@ knows):
     correction   P_{k|k} = (P_{k|k-1}^-1 + U^(L)_i)^-1
                  x_{k|k} = P_{k|k} (P_{k|k-1}^-1 x_{k|k-1} + V^(L)_i)
 
+A sensor without a measurement in a step (y = None) predicts as usual and starts the rounds
+with U^(0)_i = 0, V^(0)_i = 0 (no information) and c^(0) = e_i; every round still runs, so
+its neighbours still receive its mix of theirs.
+
 `SensorFilter` is the per-sensor state machine that the ROS sensor node drives round by round;
 `run_network` runs every sensor in one process with the very same arithmetic and is the
 reference the distributed network is tested against.
@@ -119,6 +123,7 @@ class SensorFilter:
         self.P = np.array(scenario.P0, dtype=float)
         self.k = 0
         self._prior = None
+        self._last = None       # (y, x_{k|k-1}, P_{k|k-1}) of the last begin_step
 
     @property
     def neighbours(self):
@@ -126,17 +131,40 @@ class SensorFilter:
         return tuple(j for j in sorted(self.weights) if j != self.sensor_id)
 
     def begin_step(self, y):
-        """Predict, then return the round-0 terms (U^(0)_i, V^(0)_i, e_i) for measurement y."""
+        """
+        Predict, then return the round-0 terms (U^(0)_i, V^(0)_i, e_i) for measurement y.
+
+        y None means no measurement in this step: U^(0)_i = 0, V^(0)_i = 0.
+        """
         s = self.scenario
-        y = np.asarray(y, dtype=float)
-        if y.shape != (self.sensor.m,):
-            raise ValueError(f'sensor {self.sensor_id}: measurement must have shape '
-                             f'({self.sensor.m},), got {y.shape}')
-        if not np.all(np.isfinite(y)):
-            raise ValueError(f'sensor {self.sensor_id}: measurement is not finite: {y}')
+        if y is not None:
+            y = np.asarray(y, dtype=float)
+            if y.shape != (self.sensor.m,):
+                raise ValueError(f'sensor {self.sensor_id}: measurement must have shape '
+                                 f'({self.sensor.m},), got {y.shape}')
+            if not np.all(np.isfinite(y)):
+                raise ValueError(f'sensor {self.sensor_id}: measurement is not finite: {y}')
         self._prior = predict(s.F, s.Q_nominal, self.x, self.P)
+        self._last = (y,) + self._prior
+        if y is None:
+            return RoundTerms(np.zeros((s.n, s.n)), np.zeros(s.n), self._unit)
         return RoundTerms(*local_information(self.sensor.H, self.sensor.R_nominal, y, s.N),
                           self._unit)
+
+    def innovation(self):
+        """
+        Return (nu, S) of the step begun last: nu = y - H_i x_{k|k-1}, S = H_i P H_i^T + R^u_i.
+
+        P is P_{k|k-1}; both are None when that step had no measurement. Still available
+        after `finish`, until the next `begin_step` or `reset`.
+        """
+        if self._last is None:
+            raise RuntimeError('innovation() called before begin_step()')
+        y, x_prior, P_prior = self._last
+        if y is None:
+            return None, None
+        H = self.sensor.H
+        return y - H @ x_prior, sym(H @ P_prior @ H.T + self.sensor.R_nominal)
 
     def mix_round(self, received):
         """
@@ -173,14 +201,16 @@ class SensorFilter:
         self.P = np.array(P, dtype=float)
         self.k = int(k)
         self._prior = None
+        self._last = None
 
 
 def run_network(scenario, measurements, L=None):
     """
     Run CMDF for every sensor in one process; return (x_hat (K, N, n), P (K, N, n, n)).
 
-    `measurements[k-1][i-1]` is y_{i,k}. The arithmetic is exactly that of `SensorFilter`,
-    round by round, which is what each ROS sensor node executes.
+    `measurements[k-1][i-1]` is y_{i,k}, or None when sensor i has no measurement at step k.
+    The arithmetic is exactly that of `SensorFilter`, round by round, which is what each ROS
+    sensor node executes.
     """
     N, n = scenario.N, scenario.n
     filters = [SensorFilter(scenario, i + 1, L) for i in range(N)]

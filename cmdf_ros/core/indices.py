@@ -21,6 +21,10 @@ and the recursions, all sensors at once (arrays (N, n, n)):
     with G = Sigma^f_{k|k} (Sigma^f_{k|k-1})^-1 = I - K^f H~.
 
 The covariances are constant in a scenario, so the Phi terms are constant over k for a given L.
+
+Without the actual covariances (``Scenario.has_actual`` False) only what the filters know is
+computed: A_j, Phi^f and Sigma^f (with G); every quantity that needs Q or R_j (B, C, D, Phi,
+Phi^t, Phi^ts, Phibar^tf, Phi~, Sigma, Sigma^t, R^ts, Sigma~^t) is None.
 """
 
 from dataclasses import dataclass
@@ -28,6 +32,7 @@ from itertools import permutations
 
 import numpy as np
 
+from .actual import ActualCovariancesUnknown
 from .linalg import sym
 
 
@@ -36,7 +41,14 @@ def _inv(A):
 
 
 def sensor_terms(scenario):
-    """Return the per-sensor matrices (A, B, C, D), each (N, n, n), defined in the module doc."""
+    """
+    Return the per-sensor matrices (A, B, C, D), each (N, n, n), defined in the module doc.
+
+    B, C and D are None when the scenario does not give the actual covariances.
+    """
+    if not scenario.has_actual:
+        A = [s.H.T @ np.linalg.solve(s.R_nominal, s.H) for s in scenario.sensors]
+        return sym(np.array(A)), None, None, None
     A, B, C, D = [], [], [], []
     for s in scenario.sensors:
         Ru_inv_H = np.linalg.solve(s.R_nominal, s.H)
@@ -49,7 +61,13 @@ def sensor_terms(scenario):
 
 @dataclass(frozen=True)
 class PhiTerms:
-    """The Phi terms of every sensor for one L; arrays (N, n, n), WL = W^L (N, N)."""
+    """
+    The Phi terms of every sensor for one L; arrays (N, n, n), WL = W^L (N, N).
+
+    WL are the coefficients used, with the columns of sensors not `available` zeroed;
+    `available` is the (N,) mask given (None: every sensor). Without the actual covariances
+    every term but phi_f is None.
+    """
 
     L: int
     WL: np.ndarray
@@ -59,6 +77,7 @@ class PhiTerms:
     phi_ts: np.ndarray
     phi_tf_bar: np.ndarray
     phi_tilde: np.ndarray      # sum_j N l_ij C_j, so that K R~ K^T = Sigma^f Phi~ Sigma^f
+    available: np.ndarray = None
 
 
 def phi_terms(scenario, L=None):
@@ -69,7 +88,7 @@ def phi_terms(scenario, L=None):
     return phi_terms_from_coefficients(scenario, np.linalg.matrix_power(scenario.W, L), L)
 
 
-def phi_terms_from_coefficients(scenario, WL, L=-1):
+def phi_terms_from_coefficients(scenario, WL, L=-1, available=None):
     """
     Return the `PhiTerms` for fusion coefficients WL (N, N) in place of W^L.
 
@@ -77,6 +96,10 @@ def phi_terms_from_coefficients(scenario, WL, L=-1):
     weights produced WL: W^L in normal operation, or the product of the weights the sensors
     actually used round by round when some pairs were missing. Every index then follows with
     l^(L)_ij = [WL]_ij; `L` is only a label (-1: not a power of W).
+
+    `available` (N,) bool marks the sensors whose measurement was used in this step; a sensor
+    without one started with U^(0)_j = 0, so its terms leave every Phi, exactly as if column j
+    of WL were zero.
     """
     N = scenario.N
     WL = np.asarray(WL, dtype=float)
@@ -84,16 +107,22 @@ def phi_terms_from_coefficients(scenario, WL, L=-1):
         raise ValueError(f'coefficients: expected shape ({N}, {N}), got {WL.shape}')
     if not np.all(np.isfinite(WL)):
         raise ValueError('coefficients: not finite')
+    if available is not None:
+        available = np.array(available)
+        if available.shape != (N,) or available.dtype != bool:
+            raise ValueError(f'available: expected {N} booleans, got {available!r}')
+        available.setflags(write=False)
+        WL = np.where(available[None, :], WL, 0.0)
     A, B, C, D = sensor_terms(scenario)
     NL = N * WL
 
     def wsum(weights, X):
-        return sym(np.einsum('ij,jab->iab', weights, X))
+        return None if X is None else sym(np.einsum('ij,jab->iab', weights, X))
 
     return PhiTerms(L=L, WL=WL,
                     phi=wsum(NL, B), phi_f=wsum(NL, A), phi_t=wsum(NL ** 2, C),
                     phi_ts=wsum(NL ** 2 - NL, C), phi_tf_bar=wsum(NL, D),
-                    phi_tilde=wsum(NL, C))
+                    phi_tilde=wsum(NL, C), available=available)
 
 
 def _prior(F, P, Q):
@@ -106,14 +135,20 @@ def index_step(scenario, terms, sigma, sigma_f, sigma_t):
 
     Keys: sigma_prior, sigma, sigma_f_prior, sigma_f, sigma_t_prior, sigma_t, gain_factor
     (G = I - K^f H~), r_ts and sigma_t_tilde (Proposition 1: Sigma^t = Sigma~^t + R^ts).
+    Without the actual covariances only sigma_f_prior, sigma_f and gain_factor are computed
+    (sigma and sigma_t may then be None) and the other values are None.
     """
     F = scenario.F
-    sp = _prior(F, sigma, scenario.Q)
     sfp = _prior(F, sigma_f, scenario.Q_nominal)
-    stp = _prior(F, sigma_t, scenario.Q)
-    s_post = _inv(_inv(sp) + terms.phi)
     sf_post = _inv(_inv(sfp) + terms.phi_f)
     G = sf_post @ np.linalg.inv(sfp)
+    if scenario.Q is None or terms.phi is None:
+        out = dict.fromkeys(_KEYS)
+        out.update(sigma_f_prior=sfp, sigma_f=sf_post, gain_factor=G)
+        return out
+    sp = _prior(F, sigma, scenario.Q)
+    stp = _prior(F, sigma_t, scenario.Q)
+    s_post = _inv(_inv(sp) + terms.phi)
     propagated = G @ stp @ np.swapaxes(G, -1, -2)
     st_post = sym(propagated + sf_post @ terms.phi_t @ sf_post)
     # R^ts = K^f (R-bar - R~) K^f^T = Sigma^f Phi^ts Sigma^f: the paper's
@@ -127,7 +162,11 @@ def index_step(scenario, terms, sigma, sigma_f, sigma_t):
 
 @dataclass(frozen=True)
 class Recursion:
-    """The indices over steps k = 1..K; every array is (K, N, n, n), posteriors unless 'prior'."""
+    """
+    The indices over steps k = 1..K; every array is (K, N, n, n), posteriors unless 'prior'.
+
+    Without the actual covariances only sigma_f_prior and sigma_f are arrays, the rest None.
+    """
 
     terms: PhiTerms
     sigma_prior: np.ndarray
@@ -142,11 +181,12 @@ class Recursion:
     @property
     def steps(self):
         """Return K, the number of steps."""
-        return self.sigma.shape[0]
+        return self.sigma_f.shape[0]
 
 
 _KEYS = ('sigma_prior', 'sigma', 'sigma_f_prior', 'sigma_f', 'sigma_t_prior', 'sigma_t',
          'r_ts', 'sigma_t_tilde')
+_NOMINAL_KEYS = ('sigma_f_prior', 'sigma_f')
 
 
 def index_recursion(scenario, steps, L=None, P0=None):
@@ -162,10 +202,12 @@ def index_recursion(scenario, steps, L=None, P0=None):
     start = scenario.P0 if P0 is None else np.asarray(P0, dtype=float)
     start = np.broadcast_to(start, (N, n, n)).copy()
     sigma, sigma_f, sigma_t = start, start.copy(), start.copy()
-    out = {key: np.empty((steps, N, n, n)) for key in _KEYS}
+    keys = _KEYS if terms.phi is not None and scenario.Q is not None else _NOMINAL_KEYS
+    out = dict.fromkeys(_KEYS)
+    out.update((key, np.empty((steps, N, n, n))) for key in keys)
     for k in range(steps):
         res = index_step(scenario, terms, sigma, sigma_f, sigma_t)
-        for key in _KEYS:
+        for key in keys:
             out[key][k] = res[key]
         sigma, sigma_f, sigma_t = res['sigma'], res['sigma_f'], res['sigma_t']
     return Recursion(terms=terms, **out)
@@ -248,6 +290,8 @@ def _chain_op(rel, a, b):
 
 def relations(rec, k=None, tol=RELATION_TOL):
     """Return the relation text of every sensor at step index k (0-based; default: last)."""
+    if rec.sigma is None:
+        raise ActualCovariancesUnknown('relations (Sigma and Sigma^t)', ())
     k = rec.steps - 1 if k is None else k
     return [relation(rec.sigma[k, i], rec.sigma_f[k, i], rec.sigma_t[k, i], tol)
             for i in range(rec.sigma.shape[1])]

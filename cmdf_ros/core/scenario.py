@@ -32,6 +32,17 @@ default 0) and ``steps`` (an integer, default 50). ``weights`` is ``metropolis``
 matrix whose row i holds the weights sensor i gives to each sensor. Duplicate edges and
 either orientation of an edge are accepted and mean the same link.
 
+For a network of real sensors (each section has its own module):
+
+- ``model: {constant_velocity: {dims, dt, q, q_actual}}`` in place of ``F`` and ``Q_nominal``
+  (core.models);
+- the actual covariances ``model.Q`` and every ``sensors[i].R`` may be left out, all of them
+  together (core.actual): then ``Scenario.Q`` and ``Sensor.R`` are None and
+  ``Scenario.has_actual`` is False;
+- ``timing: {period, epoch}``, the step windows of header stamps (core.timing);
+- ``sensors[i].input: {topic, type, fields}`` and ``output: {frame_id, child_frame_id,
+  position, velocity}`` (core.interfaces).
+
 Everything else is rejected with one ``ScenarioError`` whose message starts with the path of
 the offending field, for example ``sensors[2].R: not positive definite (smallest eigenvalue
 -0.5)``. List positions in these paths count from 1, so ``sensors[2]`` is sensor 2 and
@@ -49,21 +60,27 @@ does not cover them. Nothing given is silently changed, apart from integers read
 
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-import difflib
-import math
 import re
 
 import numpy as np
 import yaml
 
+from .actual import actual_source, all_or_none, missing_actual
 from .errors import ScenarioError
+from .fields import check_keys, covariance, describe, frozen, integer, matrix, plain, string
+from .fields import SYMMETRY_RTOL, vector
+from .interfaces import Input, Output, parse_input, parse_output
+from .models import ConstantVelocity, parse_model
+from .timing import parse_timing, Timing
 from .topology import metropolis_weights, reachable
 
-SYMMETRY_RTOL = 1e-9
+__all__ = ['ConstantVelocity', 'Input', 'load_scenario', 'Output', 'parse_scenario', 'Scenario',
+           'ScenarioError', 'Sensor', 'STOCHASTIC_TOL', 'SYMMETRY_RTOL', 'Timing']
+
 STOCHASTIC_TOL = 1e-9
 
 _TOP_REQUIRED = ('name', 'model', 'initial', 'sensors', 'topology', 'consensus_rounds')
-_TOP_OPTIONAL = ('description', 'seed', 'steps')
+_TOP_OPTIONAL = ('description', 'seed', 'steps', 'timing', 'output')
 _THEORY_NOTE = ("the paper's theory assumes a doubly stochastic weight matrix with a "
                 'positive diagonal and does not cover these weights')
 
@@ -98,36 +115,38 @@ _Loader.add_implicit_resolver(
     list('-+0123456789.'))
 
 
-def _frozen(value):
-    """Return a read-only float64 array holding value (no copy if it already is one)."""
-    if (isinstance(value, np.ndarray) and value.dtype == np.float64
-            and not value.flags.writeable):
-        return value
-    arr = np.array(value, dtype=np.float64)
-    arr.setflags(write=False)
-    return arr
-
-
 # eq=False: the generated __eq__ would compare numpy arrays and raise on truth testing.
 @dataclass(frozen=True, eq=False)
 class Sensor:
-    """One sensor: its measurement model and its actual and nominal noise."""
+    """
+    One sensor: its measurement model, its actual and nominal noise, where y comes from.
+
+    ``R`` (the actual covariance) is None when the scenario does not give it; ``input`` (an
+    `Input`: topic, type, fields) is None when the file has none.
+    """
 
     id: int  # noqa: A003 (the name the API contract gives)
     H: np.ndarray
     R: np.ndarray
     R_nominal: np.ndarray
+    input: Input = None  # noqa: A003 (the name the scenario file uses)
 
     def __post_init__(self):
         """Store the matrices as read-only float64 arrays."""
         object.__setattr__(self, 'id', int(self.id))
-        for name in ('H', 'R', 'R_nominal'):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
+        _freeze(self, ('H', 'R', 'R_nominal'))
 
     @property
     def m(self):
         """Return the measurement size (rows of H)."""
         return self.H.shape[0]
+
+
+def _freeze(obj, names):
+    for name in names:
+        value = getattr(obj, name)
+        if value is not None:
+            object.__setattr__(obj, name, frozen(value))
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,7 +156,9 @@ class Scenario:
 
     ``W[i - 1, j - 1]`` is ``l_ij``, the weight sensor i gives to sensor j. ``edges`` are
     1-based pairs with ``i < j``, sorted and without duplicates. All arrays are read-only
-    float64.
+    float64. ``Q`` is None when the actual covariances are not given (`has_actual`);
+    ``timing`` (a `Timing`), ``output`` (an `Output`) and ``constant_velocity`` (the
+    `ConstantVelocity` that gave F and Q_nominal) are None when the file has none.
     """
 
     name: str
@@ -156,11 +177,13 @@ class Scenario:
     seed: int = 0
     steps: int = 50
     description: str = ''
+    timing: Timing = None
+    output: Output = None
+    constant_velocity: ConstantVelocity = None
 
     def __post_init__(self):
         """Store arrays read-only and sequences as tuples."""
-        for name in ('F', 'Q', 'Q_nominal', 'x0', 'P0', 'W'):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
+        _freeze(self, ('F', 'Q', 'Q_nominal', 'x0', 'P0', 'W'))
         object.__setattr__(self, 'sensors', tuple(self.sensors))
         object.__setattr__(self, 'edges', tuple((int(i), int(j)) for i, j in self.edges))
         object.__setattr__(self, 'warnings', tuple(self.warnings))
@@ -175,6 +198,16 @@ class Scenario:
         """Return the state size."""
         return self.F.shape[0]
 
+    @property
+    def has_actual(self):
+        """Tell whether the actual covariances (Q and every sensor's R) are given."""
+        return not self.missing_actual
+
+    @property
+    def missing_actual(self):
+        """Return the paths of the actual covariances not given, e.g. ('model.Q', ...)."""
+        return missing_actual(self)
+
     def in_neighbours(self, i):
         """Return the 1-based ids j != i with ``W[i - 1, j - 1] > 0``, ascending."""
         if isinstance(i, bool) or int(i) != i or not 1 <= i <= self.N:
@@ -183,8 +216,8 @@ class Scenario:
         return tuple(j + 1 for j in range(self.N) if j != int(i) - 1 and row[j] > 0)
 
     def with_L(self, L):
-        """Return a copy with ``consensus_rounds`` set to L (an integer >= 0)."""
-        return replace(self, L=_integer(L, 'consensus_rounds', minimum=0))
+        """Return a copy with ``consensus_rounds`` set to L (an integer >= 0), all else kept."""
+        return replace(self, L=integer(L, 'consensus_rounds', minimum=0))
 
     def to_dict(self):
         """Return plain lists and dicts that ``parse_scenario`` turns back into this."""
@@ -192,19 +225,41 @@ class Scenario:
             weights = 'metropolis'
         else:
             weights = self.W.tolist()
-        return {
+        if self.constant_velocity is not None:
+            model = {'constant_velocity': self.constant_velocity.to_dict()}
+            if self.Q is not None and self.constant_velocity.q_actual is None:
+                model['Q'] = self.Q.tolist()
+        else:
+            model = {'F': self.F.tolist()}
+            if self.Q is not None:
+                model['Q'] = self.Q.tolist()
+            model['Q_nominal'] = self.Q_nominal.tolist()
+        out = {
             'name': self.name,
             'description': self.description,
             'seed': self.seed,
             'steps': self.steps,
-            'model': {'F': self.F.tolist(), 'Q': self.Q.tolist(),
-                      'Q_nominal': self.Q_nominal.tolist()},
+            'model': model,
             'initial': {'x0': self.x0.tolist(), 'P0': self.P0.tolist()},
-            'sensors': [{'H': s.H.tolist(), 'R': s.R.tolist(),
-                         'R_nominal': s.R_nominal.tolist()} for s in self.sensors],
+            'sensors': [_sensor_dict(s) for s in self.sensors],
             'topology': {'edges': [[i, j] for i, j in self.edges], 'weights': weights},
             'consensus_rounds': self.L,
         }
+        if self.timing is not None:
+            out['timing'] = self.timing.to_dict()
+        if self.output is not None:
+            out['output'] = self.output.to_dict()
+        return out
+
+
+def _sensor_dict(sensor):
+    out = {'H': sensor.H.tolist()}
+    if sensor.R is not None:
+        out['R'] = sensor.R.tolist()
+    out['R_nominal'] = sensor.R_nominal.tolist()
+    if sensor.input is not None:
+        out['input'] = sensor.input.to_dict()
+    return out
 
 
 def load_scenario(path):
@@ -253,37 +308,34 @@ def _yaml_problem(err):
 
 def _parse(data, source):
     if not isinstance(data, Mapping):
-        raise ScenarioError(source, f'expected a mapping at the top level, got {_describe(data)}')
-    _check_keys(data, '', _TOP_REQUIRED, _TOP_OPTIONAL)
-    name = _string(data['name'], 'name')
+        raise ScenarioError(source, f'expected a mapping at the top level, got {describe(data)}')
+    check_keys(data, '', _TOP_REQUIRED, _TOP_OPTIONAL)
+    name = string(data['name'], 'name')
     if not name:
         raise ScenarioError('name', 'must not be empty')
-    description = _string(data.get('description', ''), 'description')
-    seed = _integer(data.get('seed', 0), 'seed', minimum=0)
-    steps = _integer(data.get('steps', 50), 'steps', minimum=1)
+    description = string(data.get('description', ''), 'description')
+    seed = integer(data.get('seed', 0), 'seed', minimum=0)
+    steps = integer(data.get('steps', 50), 'steps', minimum=1)
+    timing = parse_timing(data['timing']) if 'timing' in data else None
 
-    model = data['model']
-    _check_keys(model, 'model', ('F', 'Q', 'Q_nominal'))
-    F = _matrix(model['F'], 'model.F')
-    if F.shape[0] != F.shape[1]:
-        raise ScenarioError('model.F', f'must be square, got shape {F.shape}')
+    actual = actual_source(data)
+    F, Q, Q_nominal, cv = parse_model(data['model'], actual)
     n = F.shape[0]
-    by_F = f'(n = {n} is set by model.F)'
-    Q = _covariance(model['Q'], 'model.Q', n, by_F)
-    Q_nominal = _covariance(model['Q_nominal'], 'model.Q_nominal', n, by_F)
+    n_from = 'model.F' if cv is None else 'model.constant_velocity.dims'
+    by_F = f'(n = {n} is set by {n_from})'
 
     initial = data['initial']
-    _check_keys(initial, 'initial', ('x0', 'P0'))
-    x0 = _vector(initial['x0'], 'initial.x0')
+    check_keys(initial, 'initial', ('x0', 'P0'))
+    x0 = vector(initial['x0'], 'initial.x0')
     if x0.shape != (n,):
         raise ScenarioError('initial.x0', f'expected length {n}, got {x0.shape[0]} {by_F}')
-    P0 = _covariance(initial['P0'], 'initial.P0', n, by_F)
+    P0 = covariance(initial['P0'], 'initial.P0', n, by_F)
 
-    sensors = _sensors(data['sensors'], n)
+    sensors = _sensors(data['sensors'], n, n_from, actual)
     N = len(sensors)
 
     topology = data['topology']
-    _check_keys(topology, 'topology', ('edges', 'weights'))
+    check_keys(topology, 'topology', ('edges', 'weights'))
     edges = _edges(topology['edges'], N)
     unreached = sorted(set(range(1, N + 1)) - set(reachable(N, edges)))
     if unreached:
@@ -291,45 +343,56 @@ def _parse(data, source):
                             f'{_ids(unreached)} cannot be reached from sensor 1')
     W, rule, warnings = _weights(topology['weights'], N, edges)
 
-    L = _integer(data['consensus_rounds'], 'consensus_rounds', minimum=0)
+    L = integer(data['consensus_rounds'], 'consensus_rounds', minimum=0)
+    output = parse_output(data['output'], n) if 'output' in data else None
+    if cv is not None and timing is not None and cv.dt != timing.period:
+        warnings += (f'model.constant_velocity.dt: {cv.dt:g} s differs from timing.period '
+                     f'{timing.period:g} s, but the model advances one step per period',)
     return Scenario(name=name, F=F, Q=Q, Q_nominal=Q_nominal, x0=x0, P0=P0,
                     sensors=sensors, edges=edges, W=W, weights_rule=rule, L=L,
                     warnings=warnings, source=source, seed=seed, steps=steps,
-                    description=description)
+                    description=description, timing=timing, output=output,
+                    constant_velocity=cv)
 
 
-def _sensors(value, n):
+def _sensors(value, n, n_from, actual):
+    """Read the sensor list; `actual` is the first field giving an actual covariance."""
     if not isinstance(value, (list, tuple)):
-        raise ScenarioError('sensors', f'expected a list of sensors, got {_describe(value)}')
+        raise ScenarioError('sensors', f'expected a list of sensors, got {describe(value)}')
     if not value:
         raise ScenarioError('sensors', 'must list at least one sensor')
+    required = ('H', 'R', 'R_nominal') if actual else ('H', 'R_nominal')
     sensors = []
     for k, entry in enumerate(value, start=1):
         path = f'sensors[{k}]'
-        _check_keys(entry, path, ('H', 'R', 'R_nominal'))
-        H = _matrix(entry['H'], f'{path}.H')
+        check_keys(entry, path, required, order=('H', 'R', 'R_nominal', 'input'),
+                   expected='H, R, R_nominal', hints={'R': actual and all_or_none(actual)})
+        H = matrix(entry['H'], f'{path}.H')
         if H.shape[1] != n:
             raise ScenarioError(f'{path}.H', f'expected {n} columns (the state size n = {n} '
-                                f'set by model.F), got shape {H.shape}')
+                                f'set by {n_from}), got shape {H.shape}')
         m = H.shape[0]
         by_H = f'(m = {m} is set by the rows of {path}.H)'
-        R = _covariance(entry['R'], f'{path}.R', m, by_H)
-        R_nominal = _covariance(entry['R_nominal'], f'{path}.R_nominal', m, by_H)
-        sensors.append(Sensor(id=k, H=H, R=R, R_nominal=R_nominal))
+        R = covariance(entry['R'], f'{path}.R', m, by_H) if 'R' in entry else None
+        R_nominal = covariance(entry['R_nominal'], f'{path}.R_nominal', m, by_H)
+        sensor_input = None
+        if 'input' in entry:
+            sensor_input = parse_input(entry['input'], f'{path}.input', m)
+        sensors.append(Sensor(id=k, H=H, R=R, R_nominal=R_nominal, input=sensor_input))
     return tuple(sensors)
 
 
 def _edges(value, N):
-    value = _plain(value)
+    value = plain(value)
     if not isinstance(value, (list, tuple)):
         raise ScenarioError('topology.edges',
-                            f'expected a list of [i, j] pairs, got {_describe(value)}')
+                            f'expected a list of [i, j] pairs, got {describe(value)}')
     links = set()
     for k, edge in enumerate(value, start=1):
         path = f'topology.edges[{k}]'
         if not isinstance(edge, (list, tuple)) or len(edge) != 2:
             raise ScenarioError(path, f'expected a pair [i, j] of sensor ids, got '
-                                f'{_describe(edge)}')
+                                f'{describe(edge)}')
         i, j = (_sensor_id(v, path, N) for v in edge)
         if i == j:
             raise ScenarioError(path, f'self loop on sensor {i} (a sensor always uses its own '
@@ -340,7 +403,7 @@ def _edges(value, N):
 
 def _sensor_id(value, path, N):
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise ScenarioError(path, f'expected integer sensor ids, got {_describe(value)}')
+        raise ScenarioError(path, f'expected integer sensor ids, got {describe(value)}')
     if not 1 <= value <= N:
         raise ScenarioError(path, f'unknown sensor id {int(value)} (the sensors are 1..{N})')
     return int(value)
@@ -349,13 +412,13 @@ def _sensor_id(value, path, N):
 def _weights(value, N, edges):
     """Return (W, rule, warnings) for a weights entry that passed all checks."""
     field = 'topology.weights'
-    value = _plain(value)
+    value = plain(value)
     if isinstance(value, str):
         if value == 'metropolis':
             return metropolis_weights(N, edges), 'metropolis', ()
         raise ScenarioError(field, f"unknown weight rule {value!r}; expected 'metropolis' or "
                             f'an explicit {N} x {N} matrix')
-    W = _matrix(value, field, f"'metropolis' or an explicit {N} x {N} matrix")
+    W = matrix(value, field, f"'metropolis' or an explicit {N} x {N} matrix")
     if W.shape != (N, N):
         raise ScenarioError(field, f'expected shape ({N}, {N}), got {W.shape} '
                             f'(N = {N} sensors)')
@@ -404,150 +467,3 @@ def _weights(value, N, edges):
 def _ids(ids):
     word = 'sensor' if len(ids) == 1 else 'sensors'
     return f'{word} ' + ', '.join(str(i) for i in ids)
-
-
-def _check_keys(mapping, path, required, optional=()):
-    allowed = tuple(required) + tuple(optional)
-    if not isinstance(mapping, Mapping):
-        raise ScenarioError(path, f'expected a mapping with keys {", ".join(required)}, got '
-                            f'{_describe(mapping)}')
-    for key in mapping:
-        if key not in allowed:
-            text = str(key)
-            close = difflib.get_close_matches(text, allowed, n=1)
-            hint = f' (did you mean {close[0]!r}?)' if close else ''
-            raise ScenarioError(_join(path, text), f'unknown key {text!r}{hint}; allowed '
-                                f'keys here: {", ".join(allowed)}')
-    for key in required:
-        if key not in mapping:
-            raise ScenarioError(_join(path, key), 'missing required field')
-
-
-def _join(path, key):
-    return f'{path}.{key}' if path else key
-
-
-def _describe(value):
-    """Say what a bad value is, briefly, in YAML terms."""
-    if value is None:
-        return 'null (an empty value)'
-    if isinstance(value, (bool, np.bool_)):
-        return f'bool {str(bool(value)).lower()}'
-    if isinstance(value, str):
-        text = value if len(value) <= 40 else value[:37] + '...'
-        return f'string {text!r}'
-    if isinstance(value, Mapping):
-        return 'a mapping'
-    if isinstance(value, (list, tuple)):
-        text = repr(list(value))
-        text = text if len(text) <= 40 else text[:37] + '...'
-        return f'list {text}'
-    text = repr(value)
-    text = text if len(text) <= 40 else text[:37] + '...'
-    return f'{type(value).__name__} {text}'
-
-
-def _plain(value):
-    """Turn numpy arrays from programmatic callers into lists, like YAML gives."""
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return value
-
-
-def _is_number(value):
-    return (isinstance(value, (int, float, np.integer, np.floating))
-            and not isinstance(value, (bool, np.bool_)))
-
-
-def _number(value, field, where=''):
-    if not _is_number(value):
-        raise ScenarioError(field, f'{where}expected a number, got {_describe(value)}')
-    try:
-        x = float(value)
-    except OverflowError:
-        x = math.inf
-    if not math.isfinite(x):
-        raise ScenarioError(field, f'{where}must be finite, got {value}')
-    return x
-
-
-def _string(value, field):
-    if not isinstance(value, str):
-        raise ScenarioError(field, f'expected a string, got {_describe(value)}')
-    return value
-
-
-def _integer(value, field, minimum):
-    if not _is_number(value):
-        raise ScenarioError(field, f'expected an integer >= {minimum}, got {_describe(value)}')
-    if isinstance(value, (float, np.floating)):
-        if not float(value).is_integer():
-            raise ScenarioError(field, f'expected an integer >= {minimum}, got {float(value):g}')
-    value = int(value)
-    if value < minimum:
-        raise ScenarioError(field, f'must be >= {minimum}, got {value}')
-    return value
-
-
-def _vector(value, field):
-    value = _plain(value)
-    if not isinstance(value, (list, tuple)):
-        raise ScenarioError(field, f'expected a list of numbers, got {_describe(value)}')
-    if not value:
-        raise ScenarioError(field, 'expected a list of numbers, got an empty list')
-    return _frozen([_number(x, field, f'entry {k}: ') for k, x in enumerate(value, start=1)])
-
-
-def _matrix(value, field, expected='a matrix (a list of rows)'):
-    value = _plain(value)
-    if not isinstance(value, (list, tuple)):
-        raise ScenarioError(field, f'expected {expected}, got {_describe(value)}')
-    if not value:
-        raise ScenarioError(field, f'expected {expected}, got an empty list')
-    rows = []
-    for r, row in enumerate(value, start=1):
-        if not isinstance(row, (list, tuple)):
-            hint = ' (write a matrix as a list of rows, e.g. [[1.0]])' if r == 1 else ''
-            raise ScenarioError(field, f'row {r}: expected a list of numbers, got '
-                                f'{_describe(row)}{hint}')
-        if not row:
-            raise ScenarioError(field, f'row {r} is empty')
-        if len(row) != len(value[0]):
-            raise ScenarioError(field, f'ragged matrix: row 1 has {len(value[0])} entries but '
-                                f'row {r} has {len(row)}')
-        rows.append([_number(x, field, f'row {r}, column {c}: ')
-                     for c, x in enumerate(row, start=1)])
-    return _frozen(rows)
-
-
-def _covariance(value, field, size, why):
-    """Read a size x size symmetric positive definite matrix, with the short forms."""
-    value = _plain(value)
-    if isinstance(value, Mapping):
-        _check_keys(value, field, ('diag',))
-        diag = _vector(value['diag'], f'{field}.diag')
-        if diag.shape != (size,):
-            raise ScenarioError(f'{field}.diag', f'expected {size} entries, got '
-                                f'{diag.shape[0]} {why}')
-        A = _frozen(np.diag(diag))
-    elif _is_number(value):
-        A = _frozen(_number(value, field) * np.eye(size))
-    else:
-        A = _matrix(value, field, 'a matrix (a list of rows), a number s meaning s * I, '
-                    'or {diag: [...]}')
-    if A.shape != (size, size):
-        raise ScenarioError(field, f'expected shape ({size}, {size}), got {A.shape} {why}')
-    scale = max(1.0, float(np.max(np.abs(A))))
-    gap = np.abs(A - A.T)
-    if gap.max() > SYMMETRY_RTOL * scale:
-        i, j = np.unravel_index(np.argmax(gap), gap.shape)
-        raise ScenarioError(field, f'not symmetric: row {i + 1}, column {j + 1} is '
-                            f'{A[i, j]:.12g} but row {j + 1}, column {i + 1} is '
-                            f'{A[j, i]:.12g} (tolerance {SYMMETRY_RTOL * scale:.3g})')
-    try:
-        np.linalg.cholesky(A)
-    except np.linalg.LinAlgError:
-        smallest = float(np.linalg.eigvalsh(A).min())
-        raise ScenarioError(field, 'not positive definite (smallest eigenvalue '
-                            f'{smallest:.6g})') from None
-    return A

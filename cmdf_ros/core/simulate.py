@@ -7,12 +7,14 @@ Seeded simulation of the plant under the actual covariances, and Monte Carlo che
 The initial truth is drawn as x_0 ~ N(x0, P0), so that the filter's initial estimate x0 has
 error covariance P0 = Sigma^t_{0|0}. The draw order is fixed (x_0; then per step w, v_1..v_N
 from one Generator), so the ROS plant node and the offline tools produce the same numbers
-from the same seed.
+from the same seed. Nothing can be simulated without the actual covariances: `Plant`,
+`simulate` and `monte_carlo` then raise core.actual.ActualCovariancesUnknown.
 """
 
 import numpy as np
 from scipy import stats
 
+from .actual import require_actual
 from .indices import index_recursion
 
 
@@ -23,15 +25,47 @@ def _gaussian(rng, cov_chol, size=None):
     return rng.standard_normal(shape) @ cov_chol.T
 
 
+def factor(C):
+    """
+    Return a lower-triangular L with L L^T = C, for C positive semidefinite.
+
+    numpy's Cholesky factor when C is positive definite (so the draws of every scenario with
+    definite covariances are what they always were); otherwise the same elimination with the
+    columns of zero pivots left zero, e.g. for the rank-1 blocks of a constant-velocity Q.
+    """
+    try:
+        return np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:
+        pass
+    C = np.array(C, dtype=float)
+    n = C.shape[0]
+    tol = 1e-12 * max(1.0, float(np.abs(C).max()))
+    L = np.zeros((n, n))
+    for j in range(n):
+        pivot = C[j, j] - L[j, :j] @ L[j, :j]
+        if pivot < -tol:
+            raise np.linalg.LinAlgError(f'not positive semidefinite (pivot {pivot:.3g})')
+        if pivot <= tol:
+            continue
+        L[j, j] = np.sqrt(pivot)
+        L[j + 1:, j] = (C[j + 1:, j] - L[j + 1:, :j] @ L[j, :j]) / L[j, j]
+    return L
+
+
 class Plant:
     """The true target and its sensors under the actual noise covariances."""
 
     def __init__(self, scenario, rng):
-        """Draw x_0 ~ N(x0, P0) from `rng` (a numpy Generator, seeded by the caller)."""
+        """
+        Draw x_0 ~ N(x0, P0) from `rng` (a numpy Generator, seeded by the caller).
+
+        Raises ActualCovariancesUnknown when the scenario lacks Q or some R_i.
+        """
+        require_actual(scenario, 'simulate')
         self.scenario = scenario
         self.rng = rng
-        self._chol_Q = np.linalg.cholesky(scenario.Q)
-        self._chol_R = [np.linalg.cholesky(s.R) for s in scenario.sensors]
+        self._chol_Q = factor(scenario.Q)
+        self._chol_R = [factor(s.R) for s in scenario.sensors]
         self.x = scenario.x0 + _gaussian(rng, np.linalg.cholesky(scenario.P0))
         self.k = 0
 
@@ -68,8 +102,8 @@ def _mc_errors(scenario, runs, steps, rng, L, progress=None):
     N, n = s.N, s.n
     WL = np.linalg.matrix_power(s.W, s.L)
     rec = index_recursion(s, steps)
-    chol_Q = np.linalg.cholesky(s.Q)
-    chol_R = [np.linalg.cholesky(sen.R) for sen in s.sensors]
+    chol_Q = factor(s.Q)
+    chol_R = [factor(sen.R) for sen in s.sensors]
     # G_j = N H_j^T (R^u_j)^-1 maps y_j to its round-0 V_j.
     G = [N * np.linalg.solve(sen.R_nominal, sen.H).T for sen in s.sensors]
     x = s.x0 + _gaussian(rng, np.linalg.cholesky(s.P0), runs)          # (runs, n)
@@ -123,6 +157,7 @@ class MonteCarloResult:
 
 def monte_carlo(scenario, runs, steps, seed, L=None, progress=None):
     """Run `runs` seeded realisations of plant and CMDF; return a `MonteCarloResult`."""
+    require_actual(scenario, 'monte_carlo')
     if runs < 2:
         raise ValueError(f'runs: need at least 2, got {runs}')
     if steps < 1:

@@ -33,6 +33,10 @@ transposition slip in vec(ABC) = (C^T kron A) vec(B) (equal only when the matric
 e.g. for scalar states); (2) it weights the first sum with lbar_ij, which is negative for
 0 < N l_ij < 1, where a bound on a sum of terms of either sign needs |lbar_ij|; (3) its Delta R
 term drops the consensus factors N l_ij of R~^u(L), H~^(L).
+
+Without the actual covariances (``Scenario.has_actual`` False) `steady_state` returns the
+nominal part only, what the filters converge to: Sigma^f (prior and posterior), F-bar and P;
+Sigma, Sigma^t and the bounds (which need Q and R_j) are None.
 """
 
 from dataclasses import dataclass
@@ -95,7 +99,12 @@ def _information_dare(F, Q, Phi):
 
 @dataclass(frozen=True)
 class SteadyState:
-    """Steady states and bounds of every sensor; arrays (N, ...), traces of the priors."""
+    """
+    Steady states and bounds of every sensor; arrays (N, ...), traces of the priors.
+
+    Without the actual covariances sigma_prior, sigma, sigma_t_prior, sigma_t and the four
+    bound fields are None (`has_actual` False).
+    """
 
     L: int
     sigma_prior: np.ndarray
@@ -110,6 +119,11 @@ class SteadyState:
     trace_bound: np.ndarray      # (N, 2) [lower, upper] on Tr(sigma_t_prior)
     rho_printed: np.ndarray      # (N,) the theorem as printed, for comparison
     trace_bound_printed: np.ndarray
+
+    @property
+    def has_actual(self):
+        """Tell whether the quantities that need the actual covariances were computed."""
+        return self.sigma is not None
 
 
 def assumption4_problems(scenario, L=None):
@@ -129,7 +143,8 @@ def steady_state(scenario, L=None):
     Return the `SteadyState` of every sensor at L (default: the scenario's L).
 
     Raises NotStabilisableError when Assumption 4 fails for some sensor: then the nominal DARE
-    has no stabilising solution and no steady state exists.
+    has no stabilising solution and no steady state exists. Without the actual covariances
+    only the nominal part is computed (see the module docstring).
     """
     problems = assumption4_problems(scenario, L)
     if problems:
@@ -140,18 +155,12 @@ def steady_state(scenario, L=None):
     terms = phi_terms(scenario, L)
     F, Q, Qu = scenario.F, scenario.Q, scenario.Q_nominal
     N, n = scenario.N, scenario.n
-    A, _, _, _ = sensor_terms(scenario)
-    NL = N * terms.WL
-    lbar = NL ** 2 - NL
-    dQ = Qu - Q
+    actual = Q is not None and terms.phi is not None
     out = {key: np.empty((N, n, n)) for key in
            ('sigma_prior', 'sigma', 'sigma_f_prior', 'sigma_f', 'sigma_t_prior', 'sigma_t',
             'F_bar', 'P')}
-    rho = np.empty(N)
-    rho_printed = np.empty(N)
     eye = np.eye(n)
     for i in range(N):
-        sp = _information_dare(F, Q, terms.phi[i])
         sfp = _information_dare(F, Qu, terms.phi_f[i])
         sf = sym(np.linalg.inv(np.linalg.inv(sfp) + terms.phi_f[i]))
         G = sf @ np.linalg.inv(sfp)
@@ -160,17 +169,38 @@ def steady_state(scenario, L=None):
             raise NotStabilisableError(
                 f'sensor {i + 1} at L={terms.L}: the steady-state filter F(I - K H~) is not '
                 'Schur stable; the error covariance has no steady state')
+        out['sigma_f_prior'][i] = sfp
+        out['sigma_f'][i] = sf
+        out['F_bar'][i] = Fb
+        out['P'][i] = sym(linalg.solve_discrete_lyapunov(Fb.T, eye))
+    if not actual:
+        for key in ('sigma_prior', 'sigma', 'sigma_t_prior', 'sigma_t'):
+            out[key] = None
+        return SteadyState(L=terms.L, rho=None, trace_bound=None, rho_printed=None,
+                           trace_bound_printed=None, **out)
+    return _with_actual(scenario, terms, out)
+
+
+def _with_actual(scenario, terms, out):
+    """Fill in Sigma, Sigma^t and the bounds of a steady state whose nominal part is done."""
+    F, Q = scenario.F, scenario.Q
+    N = scenario.N
+    A, _, _, _ = sensor_terms(scenario)
+    NL = N * terms.WL
+    lbar = NL ** 2 - NL
+    dQ = scenario.Q_nominal - Q
+    rho = np.empty(N)
+    rho_printed = np.empty(N)
+    for i in range(N):
+        sf, Fb = out['sigma_f'][i], out['F_bar'][i]
+        G = sf @ np.linalg.inv(out['sigma_f_prior'][i])
+        sp = _information_dare(F, Q, terms.phi[i])
         stp = sym(linalg.solve_discrete_lyapunov(Fb, F @ sf @ terms.phi_t[i] @ sf @ F.T + Q))
         out['sigma_prior'][i] = sp
         out['sigma'][i] = sym(np.linalg.inv(np.linalg.inv(sp) + terms.phi[i]))
-        out['sigma_f_prior'][i] = sfp
-        out['sigma_f'][i] = sf
         out['sigma_t_prior'][i] = stp
         out['sigma_t'][i] = sym(G @ stp @ G.T + sf @ terms.phi_t[i] @ sf)
-        out['F_bar'][i] = Fb
-        P = sym(linalg.solve_discrete_lyapunov(Fb.T, eye))
-        out['P'][i] = P
-        rho[i], rho_printed[i] = _rho(scenario, i, NL[i], lbar[i], A, sf, P, dQ)
+        rho[i], rho_printed[i] = _rho(scenario, i, NL[i], lbar[i], A, sf, out['P'][i], dQ)
     tf = np.trace(out['sigma_f_prior'], axis1=1, axis2=2)
     bound = np.stack([np.maximum(0.0, tf - rho), tf + rho], axis=1)
     bound_printed = np.stack([np.maximum(0.0, tf - rho_printed), tf + rho_printed], axis=1)

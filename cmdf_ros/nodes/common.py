@@ -27,6 +27,8 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.task import Future
 
+from ..codec.inputs import check_inputs
+from ..core.actual import ActualCovariancesUnknown
 from ..core.errors import ScenarioError
 from ..core.scenario import load_scenario
 from ..protocol.startup import EndpointBarrier
@@ -194,6 +196,8 @@ class CmdfNode(Node):
         self.exit_code = 0
         self.cfg = declare_params(self, params)
         self.scenario = load_scenario(self.cfg.scenario)
+        # The input types and field paths need the message packages: checked here, at load.
+        check_inputs(self.scenario)
         self.barrier = EndpointBarrier()
         self.flushed = ()
         self._wait = None
@@ -343,7 +347,7 @@ def run_nodes(make_nodes, prog, args=None):
                 break
             executor.spin_until_future_complete(pending[0].done, timeout_sec=1.0)
         return group.exit_code
-    except (ScenarioError, ParamError, ParameterException) as err:
+    except (ScenarioError, ParamError, ParameterException, ActualCovariancesUnknown) as err:
         print(f'{prog}: error: {_one_line(err)}', file=sys.stderr)
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -77,9 +77,9 @@ class MonitorNode(common.CmdfNode):
             scenario, self.steps, sigma_f_rtol=cfg.sigma_f_rtol,
             silence_timeout=cfg.silence_timeout, grace=cfg.round_deadline / 4,
             fault_hold=cfg.fault_hold, record=self._record is not None, source=cfg.scenario,
-            log=self._log)
+            log=self._log, truth=scenario.timing is None)
         self._truth = codec.TruthCodec(n, [s.m for s in scenario.sensors])
-        self._estimate = codec.EstimateCodec(n, N)
+        self._estimates = {s.id: codec.EstimateCodec(n, N, s.m) for s in scenario.sensors}
         self._indices = codec.IndicesCodec(n, N)
         qos = common.RELIABLE_ALL
         self.pub_indices = self.create_publisher(Float64MultiArray, common.INDICES_TOPIC, qos)
@@ -97,7 +97,13 @@ class MonitorNode(common.CmdfNode):
                                          self._estimate_callback(i), qos, raw=True)
                 for i in self.core.ids]
         self._publish_steady()
-        self.barrier.expect(common.TRUTH_TOPIC, sub_truth.get_publisher_count, 1)
+        if scenario.timing is None:
+            self.barrier.expect(common.TRUTH_TOPIC, sub_truth.get_publisher_count, 1)
+        else:
+            # Real sensors: the truth is optional (a simulation may publish it), the start
+            # is what the sensors agree on.
+            from .timed import StartFlags
+            self.start_flags = StartFlags(self, scenario.timing, N, None, self._on_decided)
         for i, sub in zip(self.core.ids, subs):
             self.barrier.expect(common.sensor_topic(i, 'estimate'), sub.get_publisher_count, 1)
         self.barrier.expect(common.INDICES_TOPIC + ' readers',
@@ -130,6 +136,10 @@ class MonitorNode(common.CmdfNode):
         self.pub_ready.publish(codec.encode_ready(codec.ROLE_MONITOR, 0))
         self.core.start(now)
 
+    def _on_decided(self, start):
+        self.get_logger().info(f'the sensors started at step {start.network}')
+        self.core.begin(start.network)
+
     # Input ----------------------------------------------------------------------------------
 
     def _on_truth(self, msg):
@@ -143,7 +153,7 @@ class MonitorNode(common.CmdfNode):
     def _estimate_callback(self, i):
         def callback(msg):
             try:
-                est = self._estimate.decode(msg, i)
+                est = self._estimates[i].decode(msg, i)
             except codec.CodecError as err:
                 self.get_logger().warning(str(err), throttle_duration_sec=5.0)
                 return

@@ -85,7 +85,8 @@ class PlantNode(common.CmdfNode):
         qos = common.RELIABLE_ALL
         self._meas = [codec.MeasurementCodec(s.m, s.id) for s in scenario.sensors]
         self._truth = codec.TruthCodec(scenario.n, [s.m for s in scenario.sensors])
-        self._estimate = codec.EstimateCodec(scenario.n, N)
+        self._estimates = {s.id: codec.EstimateCodec(scenario.n, N, s.m)
+                           for s in scenario.sensors}
         self.pubs_meas = [self.create_publisher(
             Float64MultiArray, common.sensor_topic(i, 'measurement'), qos)
             for i in range(1, N + 1)]
@@ -121,7 +122,7 @@ class PlantNode(common.CmdfNode):
 
     def _on_ready(self, msg):
         try:
-            role, sender = codec.decode_ready(msg, self.N)
+            role, sender = codec.decode_ready(msg, self.N)[:2]
         except codec.CodecError as err:
             self.get_logger().warning(str(err), throttle_duration_sec=5.0)
             return
@@ -214,7 +215,7 @@ class PlantNode(common.CmdfNode):
             try:
                 # Not the whole estimate: lockstep waits on this, and only the step and
                 # who the sender went without matter here.
-                step, _, went_without = self._estimate.decode_liveness(msg, i)
+                step, _, went_without = self._estimates[i].decode_liveness(msg, i)
             except codec.CodecError as err:
                 self.get_logger().warning(str(err), throttle_duration_sec=5.0)
                 return

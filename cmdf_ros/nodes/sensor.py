@@ -45,15 +45,27 @@ class SensorParams(common.NodeParams):
     consensus_rounds: int = param(-1, 'Consensus rounds L per step; -1 = the scenario value.',
                                   common.at_least(-1))
     estimate_subscribers: int = param(
-        2, 'Subscribers the estimate topic must have matched before this sensor reports ready '
-           '(2 = plant in lockstep and monitor).', common.at_least(0))
+        -1, 'Subscribers the estimate topic must have matched before this sensor reports ready; '
+            '-1 = 2 in plant mode (lockstep plant and monitor), 1 with timing (the monitor).',
+        common.at_least(-1))
     rejoin_timeout: float = param(
         3.0, 'Rejoin (first measurement of a step > 1): seconds to wait for an in-neighbour '
              'estimate to start from before starting from x0, P0.', common.at_least(0.0))
+    transport_delay: float = param(
+        0.005, 'Timing mode: seconds after a step window closes before the step starts (the '
+               'allowance for the driver\'s transport delay); measurements arriving later are '
+               'counted late.', common.at_least(0.0))
     kill_at: str = param(
         '', "Fault injection (cmdf-launch --kill I@K:R): 'K:R' makes this sensor SIGKILL "
             "itself right after its round-R pair of step K was acknowledged, mid-step; "
             "empty = never.")
+
+
+def _estimate_readers(count, timing):
+    """Return the estimate readers to wait for: `count`, or the mode's default for -1."""
+    if count >= 0:
+        return count
+    return 2 if timing is None else 1
 
 
 def _kill_at(text, L):
@@ -91,7 +103,12 @@ class SensorNode(common.CmdfNode):
         self.neighbours = self.filter.neighbours
         self._consensus = codec.ConsensusCodec(scenario.n, scenario.N)
         self._measurement = codec.MeasurementCodec(scenario.sensors[i - 1].m, i)
-        self._estimate = codec.EstimateCodec(scenario.n, scenario.N)
+        self._estimate = codec.EstimateCodec(scenario.n, scenario.N, scenario.sensors[i - 1].m)
+        self._neighbour_estimate = {j: codec.EstimateCodec(scenario.n, scenario.N,
+                                                           scenario.sensors[j - 1].m)
+                                    for j in self.neighbours}
+        self.timing = scenario.timing
+        self.last_step = self.steps     # in timing mode: counted from the network's start
         # hold: no step starts before the start barrier (a restarted sensor gets measurements
         # at once, but its estimates must reach plant and monitor); rejoin: see the driver.
         self.driver = ConsensusDriver(self.filter, self.L, self._send_round,
@@ -105,24 +122,30 @@ class SensorNode(common.CmdfNode):
             Float64MultiArray, common.sensor_topic(i, 'consensus'), qos)
         self.pub_estimate = self.create_publisher(
             Float64MultiArray, common.sensor_topic(i, 'estimate'), qos)
-        self.pub_ready = self.create_publisher(Float64MultiArray, common.READY_TOPIC,
-                                               common.LATCHED)
         self.flushed = (self.pub_round, self.pub_estimate)
-        # raw=True: the codec checks and cuts the serialized bytes itself, which is several
-        # times cheaper than rclpy building a message object with its dims for each sample.
-        self.sub_measurement = self.create_subscription(
-            Float64MultiArray, common.sensor_topic(i, 'measurement'), self._on_measurement, qos,
-            raw=True)
+        self._stamps = {}               # step -> header stamp of the measurement it used
+        self.pub_odometry = None
+        if self.timing is None:
+            self.pub_ready = self.create_publisher(Float64MultiArray, common.READY_TOPIC,
+                                                   common.LATCHED)
+            # raw=True: the codec checks and cuts the serialized bytes itself, several times
+            # cheaper than rclpy building a message object with its dims for each sample.
+            self.sub_measurement = self.create_subscription(
+                Float64MultiArray, common.sensor_topic(i, 'measurement'), self._on_measurement,
+                qos, raw=True)
+            self.barrier.expect(common.sensor_topic(i, 'measurement'),
+                                self.sub_measurement.get_publisher_count, 1)
+        else:
+            self._timed_setup(scenario, i)
         # Consensus traffic is only needed when there are rounds to run.
         links = self.neighbours if self.L > 0 else ()
         self.subs_round = [
             self.create_subscription(Float64MultiArray, common.sensor_topic(j, 'consensus'),
                                      self._round_callback(j), qos, raw=True) for j in links]
         barrier = self.barrier
-        barrier.expect(common.sensor_topic(i, 'measurement'),
-                       self.sub_measurement.get_publisher_count, 1)
         barrier.expect(common.sensor_topic(i, 'estimate'),
-                       self.pub_estimate.get_subscription_count, cfg.estimate_subscribers)
+                       self.pub_estimate.get_subscription_count,
+                       _estimate_readers(cfg.estimate_subscribers, self.timing))
         if links:
             barrier.expect(common.sensor_topic(i, 'consensus') + ' readers',
                            self.pub_round.get_subscription_count, len(links))
@@ -143,9 +166,53 @@ class SensorNode(common.CmdfNode):
 
     # Start ----------------------------------------------------------------------------------
 
+    def _timed_setup(self, scenario, i):
+        """Time-triggered steps: the driver's topic, the start flags, the odometry output."""
+        from nav_msgs.msg import Odometry
+
+        from .timed import StartFlags
+        from .timed import TimedInput
+
+        inp = scenario.sensors[i - 1].input
+        if inp is None:
+            raise common.ParamError('scenario', f'sensors[{i}].input: required when the '
+                                    'scenario has timing (the driver topic of this sensor)')
+        self.timed = TimedInput(self, inp, self.timing, self.cfg.transport_delay,
+                                self.driver.counters, self._on_timed_step)
+        self.start_flags = StartFlags(self, self.timing, scenario.N, i, self._on_decided)
+        if scenario.output is not None:
+            self.pub_odometry = self.create_publisher(
+                Odometry, common.sensor_topic(i, 'odometry'), common.RELIABLE_ALL)
+
     def on_start(self, now):
-        """Say ready, start the queued steps and the round deadline checks."""
+        """Say ready; in plant mode start the queued steps now, else once the start is agreed."""
+        if self.timing is not None:
+            self.start_flags.ready()
+            return
         self.pub_ready.publish(codec.encode_ready(codec.ROLE_SENSOR, self.sensor_id))
+        self._begin_steps()
+
+    def _on_decided(self, start):
+        self.get_logger().info(f'{start.kind} at step {start.first} (the network started at '
+                               f'step {start.network})')
+        if start.kind == 'start':
+            self.driver.start_at(start.first)
+        if self.steps:
+            self.last_step = start.network + self.steps - 1
+        self._begin_steps()
+        self.timed.begin(start.first)
+
+    def _on_timed_step(self, k, y, stamp):
+        if self.last_step and k > self.last_step:
+            self.timed.stop()
+            return
+        if y is None:
+            self.driver.counters.inc('dropped')
+        self._stamps[k] = stamp
+        self.driver.on_measurement(k, y)
+        self._after_measurement()
+
+    def _begin_steps(self):
         self.driver.release()
         self._after_measurement()
         if self.cfg.round_deadline > 0:
@@ -198,7 +265,7 @@ class SensorNode(common.CmdfNode):
             if self.driver.joining is None:
                 return
             try:
-                est = self._estimate.decode(msg, j)
+                est = self._neighbour_estimate[j].decode(msg, j)
             except codec.CodecError as err:
                 self._malformed(err)
                 return
@@ -265,16 +332,22 @@ class SensorNode(common.CmdfNode):
                                     throttle_duration_sec=5.0)
         rejoin = driver.rejoined if (driver.rejoined is not None
                                      and step == driver.rejoined[1] + 1) else (0, 0)
+        y, nu, S = driver.used
         self.pub_estimate.publish(
             self._estimate.encode_raw(step, self.sensor_id, time.time(), x, P, counters,
-                                      driver.coefficients, rejoin, health, driver.missed))
+                                      driver.coefficients, rejoin, health, driver.missed,
+                                      y=y, y_stamp=self._stamps.pop(step, None),
+                                      innovation=nu, innovation_cov=S))
+        if self.pub_odometry is not None:
+            self.pub_odometry.publish(codec.odometry(self.timing.end(step), x, P,
+                                                     self.scenario.output))
         faults = self.driver.counters.faults()
         if faults != self._faults_logged:
             # Dropped input (stale, duplicate, foreign, malformed ...): logged, throttled.
             self._faults_logged = faults
             self.get_logger().warning(f'step {step}: dropped input so far {faults}',
                                       throttle_duration_sec=5.0)
-        if self.steps and step >= self.steps:
+        if self.last_step and step >= self.last_step:
             faults = self.driver.counters.faults()
             self.get_logger().info(f'done after step {step}'
                                    + (f'; faults {faults}' if faults else ''))

@@ -110,6 +110,7 @@ class ConsensusDriver:
         self.rejoin_enabled = bool(rejoin)
         self.joining = None       # first measurement step of a rejoin not yet initialised
         self.rejoined = None      # (source id or 0, step s) of the rejoin, once done
+        self.used = (None, None, None)    # y, innovation, its covariance of the last step
 
     @property
     def collecting(self):
@@ -204,6 +205,17 @@ class ConsensusDriver:
             del self._pending[key]
         self._pump()
 
+    def start_at(self, step):
+        """
+        Begin a fresh run at `step` from x0, P0 (a time-triggered network's common start).
+
+        Measurements of earlier steps are stale, and the first one is not taken for a rejoin.
+        """
+        self.filt.reset(self.filt.scenario.x0, self.filt.scenario.P0, step - 1)
+        self.finished = self.step = self._queued = step - 1
+        self._measurements = deque((k, y) for k, y in self._measurements if k >= step)
+        self._pump()
+
     def release(self):
         """End the hold: start the queued steps (the start barrier has opened)."""
         self.hold = False
@@ -263,6 +275,8 @@ class ConsensusDriver:
         self._expected = frozenset(j for j in self.neighbours if j not in self.absent)
         self._missed = np.zeros_like(self._unit)
         self._own = self.filt.begin_step(y)
+        # What the step used, for its estimate: y (None: no measurement) and the innovation.
+        self.used = (y,) + tuple(self.filt.innovation())
         self._round_started = self._clock()
         if self.L > 0:
             self._send_round(step, 0, self._own)

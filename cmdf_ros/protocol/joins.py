@@ -121,10 +121,15 @@ class StepAssembler:
     another has not.
     """
 
-    def __init__(self, ids, left_out=None):
-        """Expect estimates from every id in `ids`; `left_out` maps an estimate to ids."""
+    def __init__(self, ids, left_out=None, truth=True):
+        """
+        Expect estimates from every id in `ids`; `left_out` maps an estimate to ids.
+
+        With ``truth=False`` (real sensors: there is no plant) a step needs no truth.
+        """
         self.ids = tuple(sorted(int(i) for i in ids))
         self._left_out = left_out
+        self._needs_truth = bool(truth)
         self._evidence = _Evidence()
         self.next_step = 1
         self._truth = {}
@@ -167,7 +172,7 @@ class StepAssembler:
         return 'ok'
 
     def _settled(self, k, ests, now, grace):
-        if self._left_out is None or k not in self._truth or not ests or now is None:
+        if self._left_out is None or not self.has_truth(k) or not ests or now is None:
             return False
         missing = {i for i in self._expected(k) if i not in ests}
         return self._evidence.held(k, not missing - self.went_without(ests), now, grace)
@@ -189,8 +194,15 @@ class StepAssembler:
         return sorted(self._first)
 
     def has_truth(self, step):
-        """Tell whether the truth of `step` is in and the step not yet handed out."""
-        return step in self._truth
+        """Tell whether the truth of `step` is in (or not needed) and the step not handed out."""
+        return step in self._truth or not self._needs_truth
+
+    def begin(self, step):
+        """Start at `step` (a time-triggered network's first step): nothing before it counts."""
+        self.next_step = int(step)
+        for table in (self._truth, self._estimates, self._first):
+            for k in [k for k in table if k < step]:
+                del table[k]
 
     def pop_ready(self, now=None, timeout=None, grace=0.0):
         """Return [(step, truth or None, {sender: estimate})] ready in order, and forget them."""
@@ -198,7 +210,7 @@ class StepAssembler:
         while True:
             k = self.next_step
             ests = self._estimates.get(k, {})
-            complete = k in self._truth and all(i in ests for i in self._expected(k))
+            complete = self.has_truth(k) and all(i in ests for i in self._expected(k))
             # Overdue when the oldest part waiting (of k or of a later step) is too old, so
             # that a step whose parts all went missing does not block the ones after it.
             overdue = (timeout is not None and now is not None and bool(self._first)

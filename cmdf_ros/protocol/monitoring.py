@@ -9,8 +9,6 @@ the levels and the record row. `statuses` gives what /diagnostics shows. The nod
 feeds this class and publishes what it returns; the tests drive it directly.
 """
 
-from dataclasses import dataclass
-from dataclasses import field
 import time
 
 import numpy as np
@@ -19,11 +17,12 @@ from . import record
 from .health import covariance_watch
 from .joins import StepAssembler
 from .reporting import ErrorStats
-from .reporting import RateMeter
+from .reporting import fault_counts
+from .reporting import SensorState
+from .reporting import Status
+from .reporting import StepResult
 from .reporting import verdict
-from ..codec import COUNTER_NAMES
 from ..codec import Estimate
-from ..codec import FAULT_COUNTERS
 from ..codec import health_text
 from ..codec import STATS_NAMES
 from ..core import indices
@@ -32,57 +31,6 @@ INDEX_KEYS = ('sigma', 'sigma_f', 'sigma_t')
 
 HISTORY = 256
 """Steps of indices kept (and late estimates per sensor): how far back a catch-up can reach."""
-
-
-def fault_counts(counters):
-    """Return the fault counters of a counters dict that are not zero."""
-    return {c: counters[c] for c in FAULT_COUNTERS if counters.get(c)}
-
-
-@dataclass
-class SensorState:
-    """What the monitor knows of one sensor (one record instead of parallel dicts)."""
-
-    id: int
-    rate: RateMeter = field(default_factory=RateMeter)
-    counters: dict = field(default_factory=lambda: dict.fromkeys(COUNTER_NAMES, 0))
-    last_seen: float = 0.0
-    fault_moved: float = 0.0        # when its fault counters last changed
-    silent: str = ''                # '' or why it counts as silent
-    health: str = ''                # '' or its numerical problems
-    level: int = -1                 # as last published on /diagnostics
-    indexed: int = 0                # last step whose indices follow from its own estimate
-    late_count: int = 0             # estimates that came after their step was handed out
-    late: dict = field(default_factory=dict)    # step -> such an estimate, kept for catch-up
-    step: int = 0                   # step of `indices`
-    indices: tuple = None           # (sigma, sigma_f, sigma_t) of `step`
-    overconfident: bool = False
-    sigma_f_rel_err: float = None
-    max_sigma_f_rel_err: float = float('nan')
-
-
-@dataclass(frozen=True)
-class StepResult:
-    """One handed-out step: the indices (N, n, n), statistics (N,) per name, record row."""
-
-    k: int
-    sigma: np.ndarray
-    sigma_f: np.ndarray
-    sigma_t: np.ndarray
-    stats: dict                     # name of codec.STATS_NAMES -> (N,) array
-    present: tuple                  # ids that reported the step
-    row: dict = None                # the record line, when recording
-    worse: bool = False             # some sensor's level rose: publish /diagnostics now
-
-
-@dataclass(frozen=True)
-class Status:
-    """One sensor's /diagnostics entry; `level` None means STALE (no step yet)."""
-
-    id: int
-    level: int
-    message: str
-    values: dict
 
 
 class MonitorCore:
@@ -98,7 +46,7 @@ class MonitorCore:
 
     def __init__(self, scenario, steps=0, *, sigma_f_rtol=1e-6, silence_timeout=5.0,
                  grace=1.25, fault_hold=10.0, record=False, source='', log=None,
-                 wall=time.time):
+                 wall=time.time, truth=True):
         """Start before step 1, every index at P0."""
         self.scenario = scenario
         self.N, self.n, self.L = scenario.N, scenario.n, scenario.L
@@ -117,12 +65,25 @@ class MonitorCore:
         self.watches = [covariance_watch(scenario, self.terms.phi_f[a], 'Sigma^f')
                         for a in range(self.N)]
         start = np.broadcast_to(scenario.P0, (self.N, self.n, self.n))
-        self.state = {key: start.copy() for key in INDEX_KEYS}
+        # Without the actual covariances only Sigma^f can be computed (what the filter believes).
+        self.keys = INDEX_KEYS if scenario.has_actual else ('sigma_f',)
+        self.state = {key: start.copy() for key in self.keys}
         self.history = {0: self.state}
-        self.assembler = StepAssembler(self.ids, left_out=Estimate.went_without)
+        # truth=False: real sensors, no plant; a step is complete with the estimates alone.
+        self.assembler = StepAssembler(self.ids, left_out=Estimate.went_without, truth=truth)
+        self.last = self.steps
         self.stats = ErrorStats(self.N, self.n)
         self.k = 0
         self.finished = False
+
+    def begin(self, step):
+        """Start at `step` from P0 (a time-triggered network's first step); run `steps` steps."""
+        self.assembler.begin(step)
+        self.history = {step - 1: self.state}
+        for s in self.sensors.values():
+            s.indexed = step - 1
+        if self.steps:
+            self.last = step + self.steps - 1
 
     def start(self, now):
         """Count silence from `now`, when the start barrier opened."""
@@ -179,12 +140,18 @@ class MonitorCore:
             return out
         for k, truth, ests in self.assembler.pop_ready(now, timeout, self.grace):
             out.append(self._step(k, truth, ests, now))
-            if self.steps and k >= self.steps:
+            if self.last and k >= self.last:
                 self.finished = True
                 break
         return out
 
     # One step -----------------------------------------------------------------------------
+
+    def _index_step(self, terms, cur):
+        """One step of the indices this monitor can compute, from `cur` (a dict by key)."""
+        res = indices.index_step(self.scenario, terms, cur.get('sigma'), cur['sigma_f'],
+                                 cur.get('sigma_t'))
+        return {key: res[key] for key in self.keys}
 
     def _terms(self, ests):
         """Return the Phi terms of the fusion coefficients the sensors report for this step."""
@@ -193,14 +160,19 @@ class MonitorCore:
         for i, est in ests.items():
             if est.coefficients is not None and est.coefficients.any():   # zeros: unknown
                 C[i - 1] = est.coefficients
+        # A sensor that had no measurement sent U = 0, V = 0: its terms drop out of every Phi.
+        # One that did not report is taken to have had one (its neighbours may have mixed its
+        # round-0 terms before it died; if not, their coefficients leave it out anyway).
+        available = np.array([ests[i].y is not None if i in ests else True for i in self.ids])
         # In normal operation C is W^L to rounding: the cached terms (exactly index_recursion).
-        if np.abs(C - WL).max() <= 1e-12:
+        if available.all() and np.abs(C - WL).max() <= 1e-12:
             return self.terms
-        return indices.phi_terms_from_coefficients(self.scenario, C, self.L)
+        return indices.phi_terms_from_coefficients(self.scenario, C, self.L,
+                                                   available=available)
 
     def _start_from(self, cur, a, source):
         """Set sensor a's indices in `cur` to those of `source` (0: P0), as a rejoin does."""
-        for key in INDEX_KEYS:
+        for key in self.keys:
             mat = cur[key].copy()
             mat[a] = mat[source - 1] if source else self.scenario.P0
             cur[key] = mat
@@ -240,20 +212,18 @@ class MonitorCore:
         base = self.history.get(since)
         if base is None:
             return late
-        cur = {key: base[key].copy() for key in INDEX_KEYS}
+        cur = {key: base[key].copy() for key in self.keys}
         if source is not None:
             self._start_from(cur, a, source)
         for t in range(since + 1, k):
             C = self.terms.WL.copy()
             if t in late and late[t].coefficients.any():
                 C[a] = late[t].coefficients
-            res = indices.index_step(self.scenario,
-                                     indices.phi_terms_from_coefficients(self.scenario, C),
-                                     cur['sigma'], cur['sigma_f'], cur['sigma_t'])
+            res = self._index_step(indices.phi_terms_from_coefficients(self.scenario, C), cur)
             # Each sensor's recursion is its own: only sensor a moves on.
-            for key in INDEX_KEYS:
+            for key in self.keys:
                 cur[key][a] = res[key][a]
-        for key in INDEX_KEYS:
+        for key in self.keys:
             mat = self.state[key].copy()
             mat[a] = cur[key][a]
             self.state[key] = mat
@@ -270,13 +240,12 @@ class MonitorCore:
     def _advance(self, ests):
         """Return the indices of this step; a sensor absent or not finite keeps its last."""
         old = self.state
-        res = indices.index_step(self.scenario, self._terms(ests), old['sigma'],
-                                 old['sigma_f'], old['sigma_t'])
-        new = {key: res[key] for key in INDEX_KEYS}
+        res = self._index_step(self._terms(ests), old)
+        new = {key: res[key] for key in self.keys}
         frozen = [a for a in range(self.N) if a + 1 not in ests]
         if frozen:
-            new = {key: new[key].copy() for key in INDEX_KEYS}
-            for key in INDEX_KEYS:
+            new = {key: new[key].copy() for key in self.keys}
+            for key in self.keys:
                 new[key][frozen] = old[key][frozen]
         for a in range(self.N):
             if a in frozen:
@@ -288,9 +257,9 @@ class MonitorCore:
                 text = '; '.join(t for t in (text, f'the sensor reports P '
                                              f'{health_text(est.health)}') if t)
             s.health = text
-            if not all(np.isfinite(new[key][a]).all() for key in INDEX_KEYS):
+            if not all(np.isfinite(new[key][a]).all() for key in self.keys):
                 # Never NaN in the record: a non-finite index keeps its last value.
-                for key in INDEX_KEYS:
+                for key in self.keys:
                     new[key][a] = old[key][a]
                 s.health = text or 'an index is not finite (frozen)'
         return new
@@ -304,8 +273,9 @@ class MonitorCore:
         self.history[k] = new
         self.history.pop(k - HISTORY, None)
         self.k = k
-        sigma, sigma_f, sigma_t = (new[key] for key in INDEX_KEYS)
-        overconfident = ~np.isin(indices.loewner(sigma_t, sigma_f), ('<=', '='))
+        sigma, sigma_f, sigma_t = (new.get(key) for key in INDEX_KEYS)
+        overconfident = (np.zeros(self.N, dtype=bool) if sigma_t is None else
+                         ~np.isin(indices.loewner(sigma_t, sigma_f), ('<=', '=')))
         # Every sensor at once: one numpy call per quantity, not one per sensor.
         present = tuple(i for i in self.ids if i in ests)
         rel_err = np.full(self.N, np.nan)
@@ -318,12 +288,14 @@ class MonitorCore:
                                    / (analytic ** 2).sum(axis=(1, 2)))
             if truth is not None:
                 xs = np.stack([ests[i].x for i in present])
-                sq[idx] = self.stats.add(idx, truth.x - xs, reported, sigma_t[idx])
+                sq[idx] = self.stats.add(idx, truth.x - xs, reported,
+                                         None if sigma_t is None else sigma_t[idx])
         levels = np.zeros(self.N, dtype=int)
         worse = False
         for i in self.ids:
             a, s = i - 1, self.sensors[i]
-            s.step, s.indices = k, (sigma[a], sigma_f[a], sigma_t[a])
+            s.step, s.indices = k, tuple(None if m is None else m[a]
+                                         for m in (sigma, sigma_f, sigma_t))
             s.overconfident = bool(overconfident[a])
             if i not in ests:
                 s.silent = s.silent or (
@@ -341,7 +313,8 @@ class MonitorCore:
         row = None
         if self.record:
             health = {i: s.health for i, s in self.sensors.items() if s.health}
-            row = record.step_row(k, self._wall(), truth, ests, new, stats, health, caught)
+            mats = {key: new.get(key) for key in INDEX_KEYS}
+            row = record.step_row(k, self._wall(), truth, ests, mats, stats, health, caught)
             if k == 1:
                 row['run'] = {'scenario': self.source, 'name': self.scenario.name,
                               'N': self.N, 'n': self.n, 'L': self.L, 'steps': self.steps}
@@ -366,7 +339,9 @@ class MonitorCore:
         for i in self.ids:
             s = self.sensors[i]
             if s.indices is not None:
-                level, message = self._verdict(s, now, indices.relation(*s.indices))
+                known = all(m is not None for m in s.indices)
+                level, message = self._verdict(s, now, indices.relation(*s.indices) if known
+                                               else '')
                 s.level = level
             else:
                 level = None

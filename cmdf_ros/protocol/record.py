@@ -50,9 +50,14 @@ class RecordWriter:
 
 def estimate_row(est):
     """Return a decoded estimate (codec.Estimate) as its record entry."""
+    def listed(value):
+        return None if value is None else value.tolist()
+
     return {'x': est.x.tolist(), 'sigma_f': est.sigma_f.tolist(), 'stamp': est.stamp,
             'counters': est.counters, 'coefficients': est.coefficients.tolist(),
-            'rejoin': list(est.rejoin), 'health': est.health, 'missed': est.missed.tolist()}
+            'rejoin': list(est.rejoin), 'health': est.health, 'missed': est.missed.tolist(),
+            'y': listed(est.y), 'y_stamp': est.y_stamp, 'innovation': listed(est.innovation),
+            'innovation_cov': listed(est.innovation_cov)}
 
 
 def step_row(k, stamp, truth, estimates, indices, stats, health=None, late=None):
@@ -60,7 +65,8 @@ def step_row(k, stamp, truth, estimates, indices, stats, health=None, late=None)
     Return the record line of step k.
 
     `truth` a codec.Truth or None; `estimates` {id: codec.Estimate} of the sensors that
-    reported; `indices` {'sigma', 'sigma_f', 'sigma_t': (N, n, n)}; `stats` {name: (N,)};
+    reported; `indices` {'sigma', 'sigma_f', 'sigma_t': (N, n, n) or None when unknown};
+    `stats` {name: (N,)};
     `health` {id: text} of the sensors with a numerical problem; `late` {id: {step:
     codec.Estimate}} of the estimates that came after their steps were handed out.
     """
@@ -70,8 +76,8 @@ def step_row(k, stamp, truth, estimates, indices, stats, health=None, late=None)
            'measurements': {} if truth is None else
            {str(i): y.tolist() for i, y in zip(ids, truth.ys)},
            'estimates': {str(i): estimate_row(est) for i, est in sorted(estimates.items())},
-           'indices': {str(i): {key: mats[i - 1].tolist() for key, mats in indices.items()}
-                       for i in ids},
+           'indices': {str(i): {key: None if mats is None else mats[i - 1].tolist()
+                                for key, mats in indices.items()} for i in ids},
            'stats': {str(i): {name: plain(float(v[i - 1])) for name, v in stats.items()}
                      for i in ids}}
     if health:

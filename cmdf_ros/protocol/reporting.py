@@ -1,10 +1,14 @@
 """What the monitor reports per sensor: error statistics, rates and the diagnostic verdict."""
 
 from collections import deque
+from dataclasses import dataclass
+from dataclasses import field
 
 import numpy as np
 
+from ..codec import COUNTER_NAMES
 from ..codec import ERROR
+from ..codec import FAULT_COUNTERS
 from ..codec import OK
 from ..codec import WARN
 
@@ -29,12 +33,14 @@ class ErrorStats:
         Add one step's errors e = x - x_hat of the sensors at 0-based `index` (M,).
 
         errors (M, n), sigma_f and sigma_t (M, n, n); returns the squared norms |e|^2 (M,).
+        `sigma_t` None (the actual covariances are not known): nees_t stays NaN.
         """
         index = np.asarray(index, dtype=int)
         e = np.asarray(errors, dtype=float)
         sq = np.einsum('ma,ma->m', e, e)
         nees = np.einsum('ma,ma->m', e, np.linalg.solve(sigma_f, e[..., None])[..., 0])
-        nees_t = np.einsum('ma,ma->m', e, np.linalg.solve(sigma_t, e[..., None])[..., 0])
+        nees_t = (np.full(len(e), np.nan) if sigma_t is None else
+                  np.einsum('ma,ma->m', e, np.linalg.solve(sigma_t, e[..., None])[..., 0]))
         self.count[index] += 1
         self._sum_sq[index] += sq
         self._sum_nees[index] += nees
@@ -118,3 +124,54 @@ def verdict(*, silent='', sigma_f_error=None, sigma_f_rtol=0.0, overconfident=Fa
     if overconfident:
         return WARN, f'overconfident: Sigma^t is not <= Sigma^f ({relation})'
     return OK, f'ok ({relation})' if relation else 'ok'
+
+
+def fault_counts(counters):
+    """Return the fault counters of a counters dict that are not zero."""
+    return {c: counters[c] for c in FAULT_COUNTERS if counters.get(c)}
+
+
+@dataclass
+class SensorState:
+    """What the monitor knows of one sensor (one record instead of parallel dicts)."""
+
+    id: int
+    rate: RateMeter = field(default_factory=RateMeter)
+    counters: dict = field(default_factory=lambda: dict.fromkeys(COUNTER_NAMES, 0))
+    last_seen: float = 0.0
+    fault_moved: float = 0.0        # when its fault counters last changed
+    silent: str = ''                # '' or why it counts as silent
+    health: str = ''                # '' or its numerical problems
+    level: int = -1                 # as last published on /diagnostics
+    indexed: int = 0                # last step whose indices follow from its own estimate
+    late_count: int = 0             # estimates that came after their step was handed out
+    late: dict = field(default_factory=dict)    # step -> such an estimate, kept for catch-up
+    step: int = 0                   # step of `indices`
+    indices: tuple = None           # (sigma, sigma_f, sigma_t) of `step`
+    overconfident: bool = False
+    sigma_f_rel_err: float = None
+    max_sigma_f_rel_err: float = float('nan')
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One handed-out step: the indices (N, n, n), statistics (N,) per name, record row."""
+
+    k: int
+    sigma: np.ndarray
+    sigma_f: np.ndarray
+    sigma_t: np.ndarray
+    stats: dict                     # name of codec.STATS_NAMES -> (N,) array
+    present: tuple                  # ids that reported the step
+    row: dict = None                # the record line, when recording
+    worse: bool = False             # some sensor's level rose: publish /diagnostics now
+
+
+@dataclass(frozen=True)
+class Status:
+    """One sensor's /diagnostics entry; `level` None means STALE (no step yet)."""
+
+    id: int
+    level: int
+    message: str
+    values: dict

@@ -2,8 +2,9 @@
 cmdf-analyze check: validate a scenario and summarise it.
 
 Sizes, the graph and its weights, observability per sensor and collectively, and whether
-Assumption 4 holds at this L (a steady state exists). A file that loads is valid: exit 0 even
-when Assumption 4 fails or there are warnings.
+Assumption 4 holds at this L (a steady state exists), and whether the actual covariances are
+given (without them only the nominal quantities can be computed). A file that loads is valid:
+exit 0 even when Assumption 4 fails, the actual covariances are unknown or there are warnings.
 """
 
 from .common import add_L, load, plural
@@ -40,6 +41,7 @@ def run_check(scenario):
     """Return the JSON-ready summary of `check`."""
     import numpy as np
 
+    from ...core.actual import describe_missing
     from ...core.indices import phi_terms
     from ...core.steady import assumption4_problems, observability_rank, unobservable_modes
     from ...core.topology import is_doubly_stochastic
@@ -65,6 +67,7 @@ def run_check(scenario):
     collective = observability_rank(scenario.F, H_all)
     eig = np.sort(np.abs(np.linalg.eigvals(scenario.W)))[::-1]
     problems = assumption4_problems(scenario)
+    missing = scenario.missing_actual
     return {
         'scenario': scenario.name, 'source': scenario.source,
         'description': scenario.description, 'valid': True,
@@ -80,6 +83,8 @@ def run_check(scenario):
         'collective_observability_rank': collective,
         'collectively_observable': collective == n,
         'assumption4': {'L': scenario.L, 'holds': not problems, 'problems': problems},
+        'actual_covariances': {'given': not missing, 'missing': list(missing),
+                               'missing_text': describe_missing(missing)},
         'warnings': list(scenario.warnings),
     }
 
@@ -126,6 +131,13 @@ def render_check(res, scenario):
     else:
         lines.append(f"Assumption 4 at L={a4['L']}: FAILS (no steady state):")
         lines.extend(f'  {p}' for p in a4['problems'])
+    actual = res.get('actual_covariances', {'given': True})
+    if actual['given']:
+        lines.append('actual covariances: given (Q and every R_i)')
+    else:
+        lines.append(f"actual covariances: unknown (not given: {actual['missing_text']})")
+        lines.append('  only the nominal Sigma^f and Phi^f can be computed: indices, sweep-L, '
+                     'montecarlo and plot-k need them; steady gives Sigma^f only')
     if res['warnings']:
         lines.append('warnings:')
         lines.extend(f'  {one_line(x)}' for x in res['warnings'])

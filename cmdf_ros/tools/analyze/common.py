@@ -61,6 +61,16 @@ def load(args):
     return scenario
 
 
+def require_actual(args, scenario, command):
+    """Refuse a scenario without the actual covariances: one line, exit 2."""
+    from ...core.actual import ActualCovariancesUnknown, require_actual as core_require
+
+    try:
+        core_require(scenario, command)
+    except ActualCovariancesUnknown as err:
+        raise CliError(f'{args.scenario}: {one_line(err)}', EXIT_USAGE) from None
+
+
 def check_sensor(scenario, sensor):
     """Refuse a --sensor id the scenario does not have (None: every sensor)."""
     if sensor is not None and not 1 <= sensor <= scenario.N:

@@ -5,7 +5,8 @@ Sigma, Sigma^f and Sigma^t (posteriors and priors), R^ts, the Phi terms (constan
 the table shows them once, the JSON repeats them per step) and the Loewner relations.
 """
 
-from .common import add_L, add_steps, load, phi_relation, plural, size, trace_prefix
+from .common import add_L, add_steps, load, phi_relation, plural, require_actual, size
+from .common import trace_prefix
 from .. import tables
 
 NAME = 'indices'
@@ -21,6 +22,7 @@ def add_arguments(parser):
 def main(args):
     """Run `indices`; return (JSON-ready result, text renderer)."""
     scenario = load(args)
+    require_actual(args, scenario, NAME)
     steps = args.steps if args.steps is not None else scenario.steps
     res = run_indices(scenario, steps)
     return res, lambda: render_indices(res)

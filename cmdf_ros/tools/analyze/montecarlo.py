@@ -5,7 +5,7 @@ R seeded realisations of plant and filter, and per step and sensor two exact chi
 at ALPHA; the verdict uses the last step. A progress bar goes to stderr on a terminal.
 """
 
-from .common import add_L, add_steps, load, PROG, trace, trace_prefix
+from .common import add_L, add_steps, load, PROG, require_actual, trace, trace_prefix
 from .. import tables
 from ..cli import int_at_least
 from ..progress import Bar
@@ -34,6 +34,7 @@ def add_arguments(parser):
 def main(args):
     """Run `montecarlo`; return (JSON-ready result, text renderer)."""
     scenario = load(args)
+    require_actual(args, scenario, NAME)
     steps = args.steps if args.steps is not None else scenario.steps
     seed = args.seed if args.seed is not None else scenario.seed
     bar = Bar(f'{PROG} montecarlo', enabled=not args.no_progress)

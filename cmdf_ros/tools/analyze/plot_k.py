@@ -5,7 +5,8 @@ Without a steady state the figure has no levels and a warning says why; one pane
 at most MAX_PANELS.
 """
 
-from .common import add_L, add_steps, check_sensor, load, plot_path, save_plot, trace, warn
+from .common import add_L, add_steps, check_sensor, load, plot_path, require_actual
+from .common import save_plot, trace, warn
 from .. import tables
 from ..cli import int_at_least, one_line
 
@@ -28,6 +29,7 @@ def add_arguments(parser):
 def main(args):
     """Run `plot-k` and write its figure; return (JSON-ready result, text renderer)."""
     scenario = load(args)
+    require_actual(args, scenario, NAME)
     check_sensor(scenario, args.sensor)
     steps = args.steps if args.steps is not None else scenario.steps
     res = run_plot_k(scenario, steps, args.sensor, args.plot)

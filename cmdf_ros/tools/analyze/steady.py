@@ -2,6 +2,8 @@
 cmdf-analyze steady: steady states and the trace bound of Theorem 6, printed and corrected.
 
 Exit 3 (EXIT_NOT_STABILISABLE) with the reason when no steady state exists (Assumption 4).
+Without the actual covariances only the nominal steady state (Sigma^f, F_bar) is reported:
+the keys that need Q and R_i are null in the JSON, and the text says what is missing.
 """
 
 from .common import add_L, load, trace
@@ -45,6 +47,8 @@ def run_steady(scenario):
     from ...core.steady import steady_state
 
     ss = steady_state(scenario)
+    if not ss.has_actual:
+        return _nominal_only(scenario, ss)
     sensors = []
     for i in range(scenario.N):
         tr_t = trace(ss.sigma_t_prior[i])
@@ -73,7 +77,34 @@ def run_steady(scenario):
             'P': ss.P[i],
         })
     return {'scenario': scenario.name, 'source': scenario.source, 'N': scenario.N,
-            'n': scenario.n, 'L': ss.L, 'sensors': sensors}
+            'n': scenario.n, 'L': ss.L, 'actual_covariances': True, 'sensors': sensors}
+
+
+_NEED_ACTUAL = ('sigma_prior', 'sigma_t_prior', 'sigma', 'sigma_t', 'rho', 'trace_bound',
+                'bound_holds', 'rho_printed', 'trace_bound_printed', 'printed_bound_empty',
+                'printed_bound_holds', 'relation', 'relation_prior')
+
+
+def _nominal_only(scenario, ss):
+    """Return the `steady` result of a scenario without the actual covariances."""
+    import numpy as np
+
+    from ...core.actual import describe_missing
+
+    sensors = []
+    for i in range(scenario.N):
+        entry = {'id': i + 1, 'sigma_f_prior': ss.sigma_f_prior[i], 'sigma_f': ss.sigma_f[i],
+                 'trace': {'sigma_f_prior': trace(ss.sigma_f_prior[i]),
+                           'sigma_f': trace(ss.sigma_f[i])},
+                 'F_bar': ss.F_bar[i],
+                 'spectral_radius_F_bar': float(max(abs(np.linalg.eigvals(ss.F_bar[i])))),
+                 'P': ss.P[i]}
+        entry.update(dict.fromkeys(_NEED_ACTUAL))
+        sensors.append(entry)
+    return {'scenario': scenario.name, 'source': scenario.source, 'N': scenario.N,
+            'n': scenario.n, 'L': ss.L, 'actual_covariances': False,
+            'missing': list(scenario.missing_actual),
+            'missing_text': describe_missing(scenario.missing_actual), 'sensors': sensors}
 
 
 def _interval(bound):
@@ -84,6 +115,16 @@ def render_steady(res):
     """Return the text report of `steady`."""
     n = res['n']
     tr = 'Tr '
+    if not res.get('actual_covariances', True):
+        rows = [[e['id'], e['trace']['sigma_f_prior'], e['trace']['sigma_f'],
+                 e['spectral_radius_F_bar']] for e in res['sensors']]
+        return '\n'.join([
+            f"{res['scenario']}: nominal steady state at L={res['L']} (what the filters converge "
+            'to)', '',
+            tables.table(['sensor', tr + 'Sigma^f prior', tr + 'Sigma^f', 'spec. radius F_bar'],
+                         rows),
+            'Sigma, Sigma^t and the trace bounds need the actual covariances (not given: '
+            f"{res['missing_text']})"])
     lines = [f"{res['scenario']}: steady states at L={res['L']}", '',
              'priors (k|k-1) and the bound on Tr(Sigma^t prior), as printed in Theorem 6 and '
              'corrected:']

@@ -6,8 +6,8 @@ L, as in Cases 1-4 of Section VI; the `regimes` lines group consecutive L with t
 relations.
 """
 
-from .common import check_sensor, load, phi_relation, plot_path, save_plot, size, trace
-from .common import trace_prefix
+from .common import check_sensor, load, phi_relation, plot_path, require_actual, save_plot
+from .common import size, trace, trace_prefix
 from .. import tables
 from ..cli import int_at_least
 
@@ -30,6 +30,7 @@ def add_arguments(parser):
 def main(args):
     """Run `sweep-L` (and write its figure); return (JSON-ready result, text renderer)."""
     scenario = load(args)
+    require_actual(args, scenario, NAME)
     check_sensor(scenario, args.sensor)
     res = run_sweep(scenario, args.sensor, args.L_max)
     if args.plot:

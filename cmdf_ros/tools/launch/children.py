@@ -102,7 +102,12 @@ def child_env(domain, log_dir, base=None):
 
 
 def node_commands(args, scenario, record_path):
-    """Return [(name, argv)] of the plant, the sensors and the monitor."""
+    """
+    Return [(name, argv)] of the plant, the sensors and the monitor.
+
+    A timing scenario has no plant: real drivers feed the sensors, or with --simulate the
+    simulated drivers node does.
+    """
     py = [sys.executable, '-m']
     path = os.path.abspath(args.scenario)
     common = ['-p', f'scenario:={path}']
@@ -118,22 +123,29 @@ def node_commands(args, scenario, record_path):
         return (['--ros-args', '-r', f'__node:={name}'] + namespace + params + common
                 + list(extra))
 
-    lockstep = args.mode == 'lockstep'
-    plant = ['-p', f'mode:={args.mode}', '-p', f'rate:={float(args.rate)}']
-    if args.seed is not None:
-        plant += ['-p', f'seed:={args.seed}']
-    out = [('plant', py + ['cmdf_ros.nodes.plant'] + ros_args('plant', *plant))]
+    timing = scenario.timing is not None
+    seed = [] if args.seed is None else ['-p', f'seed:={args.seed}']
+    out = []
+    if not timing:
+        plant = ['-p', f'mode:={args.mode}', '-p', f'rate:={float(args.rate)}'] + seed
+        out.append(('plant', py + ['cmdf_ros.nodes.plant'] + ros_args('plant', *plant)))
+    elif args.simulate:
+        drivers = ['-p', f'jitter:={float(args.jitter)}',
+                   '-p', f'dropout:={float(args.dropout)}'] + seed
+        out.append(('drivers', py + ['cmdf_ros.nodes.drivers']
+                    + ros_args('drivers', *drivers)))
+    # The estimate's readers: the monitor, and the plant when it runs in lockstep.
+    readers = 2 if not timing and args.mode == 'lockstep' else 1
     per_process = getattr(args, 'sensors_per_process', 1) or 1
     for first in range(1, scenario.N + 1, per_process) if per_process > 1 else ():
         # sensor_group names each node sensor_<i> and sets its sensor_id itself.
         last = min(first + per_process - 1, scenario.N)
-        extra = rounds + ['-p', f'estimate_subscribers:={2 if lockstep else 1}']
+        extra = rounds + ['-p', f'estimate_subscribers:={readers}']
         out.append((f'sensors_{first}-{last}',
                     py + ['cmdf_ros.nodes.sensor_group', '--ids', f'{first}-{last}',
                           '--ros-args'] + namespace + params + common + extra))
     for i in range(1, scenario.N + 1) if per_process == 1 else ():
-        extra = rounds + ['-p', f'sensor_id:={i}',
-                          '-p', f'estimate_subscribers:={2 if lockstep else 1}']
+        extra = rounds + ['-p', f'sensor_id:={i}', '-p', f'estimate_subscribers:={readers}']
         out.append((f'sensor_{i}', py + ['cmdf_ros.nodes.sensor']
                     + ros_args(f'sensor_{i}', *extra)))
     monitor = rounds + ['-p', f'record:={os.path.abspath(record_path)}',

@@ -81,6 +81,14 @@ def build_parser():
     p.add_argument('--restart-after', type=float_at_least(0.0), default=None, metavar='T',
                    help='start every killed sensor again, with the same command line, T s '
                         'after its kill')
+    p.add_argument('--simulate', action='store_true',
+                   help='timing scenarios: simulate every sensor\'s driver (publish its input '
+                        'message type on its input topic at the step times) instead of '
+                        'waiting for real drivers')
+    p.add_argument('--jitter', type=float_at_least(0.0), default=0.02, metavar='S',
+                   help='--simulate: seconds a stamp may differ from the middle of its window')
+    p.add_argument('--dropout', type=float_at_least(0.0), default=0.0, metavar='P',
+                   help='--simulate: probability that a measurement is not sent')
     p.add_argument('--sensors-per-process', type=int_at_least(1), default=1, metavar='K',
                    help='run K sensor nodes in each sensor process (the sensor_group '
                         'executable; default 1: one process per sensor)')
@@ -112,6 +120,33 @@ def _check_kills(kills, scenario, steps):
         if rnd is not None and sum(1 for k in kills if k[0] == sensor) > 1:
             # The sensor kills itself at K:R; a second kill of it could not be placed.
             raise CliError(f'--kill: sensor {sensor}@{step}:{rnd} must be its only kill')
+
+
+def _check_timing(args, scenario):
+    """Refuse what a time-triggered (or a plant-driven) scenario cannot do."""
+    from ...codec.inputs import check_inputs
+    from ...core.errors import ScenarioError
+
+    try:
+        check_inputs(scenario)
+    except ScenarioError as err:
+        raise CliError(one_line(err)) from None
+    if scenario.timing is None:
+        if args.simulate:
+            raise CliError('--simulate: needs a scenario with timing (the plant simulates '
+                           'the others)')
+        return
+    missing = [s.id for s in scenario.sensors if s.input is None]
+    if missing:
+        raise CliError(f'{args.scenario}: timing needs an input for every sensor; sensors '
+                       f'{missing} have none')
+    if args.kill:
+        raise CliError('--kill: not available for timing scenarios')
+    if args.simulate and not scenario.has_actual:
+        raise CliError('--simulate: needs the actual covariances (model.Q and every '
+                       'sensors[i].R) to simulate the sensors')
+    if args.dropout > 1.0:
+        raise CliError(f'--dropout: must be a probability <= 1, got {args.dropout:g}')
 
 
 def _check_paths(args):
@@ -147,6 +182,7 @@ def validate(args):
     except ScenarioError as err:
         raise CliError(one_line(err)) from None
     _check_paths(args)
+    _check_timing(args, scenario)
     steps = scenario.steps if args.steps is None else args.steps
     _check_kills(args.kill, scenario, steps)
     if args.kill and args.sensors_per_process > 1:

@@ -18,18 +18,21 @@ def summary_rows(last, fault_events=None):
     for key in sorted(last['indices'], key=int):
         ind = last['indices'][key]
         st = last['stats'].get(key, {})
-        mats = [np.array(ind[name]) for name in ('sigma', 'sigma_f', 'sigma_t')]
+        # Without the actual covariances only Sigma^f is known (the others are null).
+        mats = [None if ind.get(name) is None else np.array(ind[name])
+                for name in ('sigma', 'sigma_f', 'sigma_t')]
+        traces = [None if m is None else float(np.trace(m)) for m in mats]
         level = st.get('level')
         faults = ', '.join(events.get(int(key), ()))
         status = LEVEL_NAMES[int(level)] if level is not None else 'silent'
         rows.append({
             'id': int(key),
-            'trace_sigma': float(np.trace(mats[0])),
-            'trace_sigma_f': float(np.trace(mats[1])),
-            'trace_sigma_t': float(np.trace(mats[2])),
+            'trace_sigma': traces[0],
+            'trace_sigma_f': traces[1],
+            'trace_sigma_t': traces[2],
             'mse': st.get('mse'), 'nees': st.get('nees'), 'nees_t': st.get('nees_t'),
             'status': f'{status} ({faults})' if faults else status,
-            'relation': relation(*mats),
+            'relation': relation(*mats) if None not in traces else '',
             'faults': faults,
         })
     return rows
