@@ -55,6 +55,7 @@ class DriversNode(common.CmdfNode):
         if not scenario.has_actual:
             raise common.ParamError('scenario', 'simulated drivers need the actual '
                                     'covariances (model.Q and every sensors[i].R)')
+        self.steps = common.resolve_steps(cfg.steps, scenario)
         seed = scenario.seed if cfg.seed < 0 else cfg.seed
         self.rng = np.random.default_rng([seed, 1])     # not the plant's stream: the drops
         self.plant = Plant(scenario, np.random.default_rng(seed))

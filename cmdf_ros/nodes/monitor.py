@@ -103,7 +103,7 @@ class MonitorNode(common.CmdfNode):
             # Real sensors: the truth is optional (a simulation may publish it), the start
             # is what the sensors agree on.
             from .timed import StartFlags
-            self.start_flags = StartFlags(self, scenario.timing, N, None, self._on_decided)
+            self.start_flags = StartFlags(self, scenario.timing, N, 0, self._on_decided)
         for i, sub in zip(self.core.ids, subs):
             self.barrier.expect(common.sensor_topic(i, 'estimate'), sub.get_publisher_count, 1)
         self.barrier.expect(common.INDICES_TOPIC + ' readers',
@@ -132,8 +132,11 @@ class MonitorNode(common.CmdfNode):
                                 .encode(result))
 
     def on_start(self, now):
-        """Tell the plant the monitor is ready; silence counts from now."""
-        self.pub_ready.publish(codec.encode_ready(codec.ROLE_MONITOR, 0))
+        """Tell the plant (or the timing sensors) the monitor is ready; count silence from now."""
+        if self.scenario.timing is None:
+            self.pub_ready.publish(codec.encode_ready(codec.ROLE_MONITOR, 0))
+        else:
+            self.start_flags.ready()
         self.core.start(now)
 
     def _on_decided(self, start):

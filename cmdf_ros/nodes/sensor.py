@@ -179,7 +179,11 @@ class SensorNode(common.CmdfNode):
                                     'scenario has timing (the driver topic of this sensor)')
         self.timed = TimedInput(self, inp, self.timing, self.cfg.transport_delay,
                                 self.driver.counters, self._on_timed_step)
-        self.start_flags = StartFlags(self, self.timing, scenario.N, i, self._on_decided)
+        # Wait for the monitor's flag too when it is expected: estimates sent before it
+        # listens would be lost (its reader may match later than the neighbours' do).
+        monitor = _estimate_readers(self.cfg.estimate_subscribers, self.timing) > 0
+        self.start_flags = StartFlags(self, self.timing, scenario.N, i, self._on_decided,
+                                      monitor=monitor)
         if scenario.output is not None:
             self.pub_odometry = self.create_publisher(
                 Odometry, common.sensor_topic(i, 'odometry'), common.RELIABLE_ALL)

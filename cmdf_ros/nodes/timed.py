@@ -33,16 +33,18 @@ class StartFlags:
     The start of a timing network from the ready flags on ``ready``.
 
     A sensor (``own`` its id) publishes its flag with the earliest step it can start at and,
-    once decided, the network's start; the monitor (``own`` None) only listens. ``on_decided``
-    gets the protocol.timing.Start once every sensor has said when it can start.
+    once decided, the network's start; with ``monitor`` it also waits for the monitor's flag.
+    The monitor (``own`` 0) publishes its flag and starts where the sensors say they started;
+    the simulated drivers (``own`` None) only listen. ``on_decided`` gets the
+    protocol.timing.Start.
     """
 
-    def __init__(self, node, timing, N, own, on_decided):
+    def __init__(self, node, timing, N, own, on_decided, monitor=False):
         """Subscribe the flags; publish nothing yet."""
         self.node = node
         self.timing = timing
         self.own = own
-        self.agreement = StartAgreement(range(1, N + 1))
+        self.agreement = StartAgreement(range(1, N + 1), monitor=monitor and bool(own))
         self.decided = None
         self.ready_step = None
         self._on_decided = on_decided
@@ -63,8 +65,8 @@ class StartFlags:
         self._decide()
 
     def _publish(self, started):
-        role = codec.ROLE_SENSOR if self.own is not None else codec.ROLE_MONITOR
-        self.pub.publish(codec.encode_ready(role, self.own or 0, self.ready_step, started))
+        role = codec.ROLE_SENSOR if self.own else codec.ROLE_MONITOR
+        self.pub.publish(codec.encode_ready(role, self.own, self.ready_step, started))
 
     def _on_flag(self, msg):
         try:
@@ -72,15 +74,16 @@ class StartFlags:
         except codec.CodecError as err:
             self.node.get_logger().warning(str(err), throttle_duration_sec=5.0)
             return
-        if flag.role == codec.ROLE_SENSOR and flag.sender != self.own:
+        if flag.sender != self.own and (flag.role == codec.ROLE_SENSOR or flag.ready_step):
+            # The monitor's flag (sender 0) counts once it carries a ready step.
             self.agreement.add(flag.sender, flag.ready_step, flag.started)
             self._decide()
 
     def _decide(self):
         if self.decided is not None:
             return
-        if self.own is None:
-            # The monitor starts where the sensors say they started.
+        if not self.own:
+            # The monitor and the drivers start where the sensors say they started.
             started = self.agreement.network_start()
             start = None if started is None else Start('start', started, started)
         elif self.ready_step is None:

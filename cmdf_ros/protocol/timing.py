@@ -85,16 +85,18 @@ class StartAgreement:
     The common first step of a timing network, from the sensors' ready flags.
 
     Each flag is (sender, ready_step, started): the earliest step the sender could start at,
-    and the step the network started at as that sender knows it (0 while not started).
+    and the step the network started at as that sender knows it (0 while not started). With
+    ``monitor`` the monitor's flag (sender 0) is awaited too: estimates sent before it listens
+    would be lost.
     `decide(own_ready)` returns None while some sensor's flag is missing, else a `Start`:
     ('start', k0, k0) with k0 the largest ready step (every sensor computes the same), or
     ('join', k, s) when some flag says the network started at s before this sensor could take
     part (it was restarted): it joins at its own ready step k.
     """
 
-    def __init__(self, sensor_ids):
-        """Wait for a flag from each of `sensor_ids`."""
-        self.ids = frozenset(int(i) for i in sensor_ids)
+    def __init__(self, sensor_ids, monitor=False):
+        """Wait for a flag from each of `sensor_ids` (and from the monitor, sender 0)."""
+        self.ids = frozenset(int(i) for i in sensor_ids) | ({0} if monitor else set())
         self._ready = {}
         self._started = {}
 
@@ -105,7 +107,7 @@ class StartAgreement:
             self._started[sender] = int(started)
 
     def missing(self):
-        """Return the sensor ids whose flag has not come, ascending."""
+        """Return the ids whose flag has not come, ascending (0: the monitor)."""
         return sorted(self.ids - self._ready.keys())
 
     def network_start(self):
