@@ -34,8 +34,19 @@ def split_seconds(seconds):
 
 
 def seconds_to_time(seconds):
-    """Return float seconds (>= 0) as a builtin_interfaces/msg/Time."""
-    sec, nanosec = split_seconds(seconds)
+    """
+    Return a stamp as a builtin_interfaces/msg/Time.
+
+    `seconds` is float seconds (>= 0), or an exact (sec, nanosec) pair (core.timing's
+    `Timing.end_stamp`), which is taken as it is.
+    """
+    if isinstance(seconds, tuple):
+        sec, nanosec = (int(v) for v in seconds)
+        if sec < 0 or sec > _MAX_SEC or not 0 <= nanosec < _NS:
+            raise ValueError(f'a stamp (sec, nanosec) must have 0 <= sec <= {_MAX_SEC} and '
+                             f'0 <= nanosec < 1e9, got {seconds!r}')
+    else:
+        sec, nanosec = split_seconds(seconds)
     return Time(sec=sec, nanosec=nanosec)
 
 

@@ -106,6 +106,15 @@ class Timing:
         """Return t0 + kT as an exact Fraction of seconds."""
         return Fraction(self.epoch_ns + _step(k) * self.period_ns, NANO)
 
+    def end_stamp(self, k):
+        """
+        Return t0 + kT exactly as (sec, nanosec), the form of a header stamp.
+
+        A float cannot carry it: at Unix times its resolution is about 240 ns, enough to move
+        a stamp across a window boundary.
+        """
+        return divmod(self.epoch_ns + _step(k) * self.period_ns, NANO)
+
     def end(self, k):
         """Return the end t0 + kT of step k's window (in it), as the nearest float."""
         return float(self.exact_end(k))

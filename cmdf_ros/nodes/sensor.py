@@ -343,7 +343,7 @@ class SensorNode(common.CmdfNode):
                                       y=y, y_stamp=self._stamps.pop(step, None),
                                       innovation=nu, innovation_cov=S))
         if self.pub_odometry is not None:
-            self.pub_odometry.publish(codec.odometry(self.timing.end(step), x, P,
+            self.pub_odometry.publish(codec.odometry(self.timing.end_stamp(step), x, P,
                                                      self.scenario.output))
         faults = self.driver.counters.faults()
         if faults != self._faults_logged:

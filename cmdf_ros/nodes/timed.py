@@ -132,7 +132,8 @@ class TimedInput:
         if not np.all(np.isfinite(y)):
             self._bad(f'{self.topic}: measurement stamped {stamp:.6f} is not finite: {y}')
             return
-        status = self.windows.add(stamp, y)
+        header = msg.header.stamp
+        status = self.windows.add((header.sec, header.nanosec), y)
         if status in ('superseded', 'late'):
             self.counters.inc(status)
         elif status == 'early':

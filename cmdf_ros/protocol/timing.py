@@ -14,15 +14,18 @@ running (a flag says it started before this sensor could) joins as a restarted s
 
 from typing import NamedTuple
 
+from ..core.timing import exact_seconds
+
 START_MARGIN = 2
 """Steps between being ready and the earliest step a node offers to start at."""
 
 
 class Measured(NamedTuple):
-    """A measurement kept for its step: y, its header stamp, when it arrived."""
+    """A measurement kept for its step: y, its header stamp (float and exact)."""
 
     y: object
     stamp: float
+    exact: object
 
 
 class MeasurementWindows:
@@ -44,16 +47,22 @@ class MeasurementWindows:
         self._kept = {}             # step -> Measured
 
     def add(self, stamp, y):
-        """Keep y stamped `stamp` if it is the latest of its window; return what happened."""
-        k = self.timing.step_of(stamp)
+        """
+        Keep y stamped `stamp` if it is the latest of its window; return what happened.
+
+        `stamp` is best the header stamp itself (sec, nanosec): compared exactly, while float
+        seconds at Unix times are only good to about 240 ns.
+        """
+        exact = exact_seconds(stamp)
+        k = self.timing.step_of(exact)
         if k <= self.started:
             return 'late'
         if self.started and k > self.started + self.horizon:
             return 'early'
         held = self._kept.get(k)
-        if held is not None and held.stamp > stamp:
+        if held is not None and held.exact > exact:
             return 'superseded'
-        self._kept[k] = Measured(y, float(stamp))
+        self._kept[k] = Measured(y, float(exact), exact)
         # A replaced measurement is superseded as well: one count either way.
         return 'ok' if held is None else 'superseded'
 

@@ -1,0 +1,151 @@
+"""
+Real sensors, real time: a network driven by an independent publisher, without a plant.
+
+test/timed_publisher.py (plain rclpy, no cmdf_ros code) plays four robots' drivers at 10 Hz:
+geometry_msgs/PointStamped on /robot<i>/target, stamps jittered inside each window, sensor 2
+missing every 4th step, sensor 3 every 7th, and sensor 1 sent an extra, earlier measurement
+every 5th step (the later one must be used). cmdf-launch runs the four sensors and the monitor
+only (the scenario has timing and inputs, and no actual covariances: nobody knows them). The
+checks are against what the publisher logged and an offline recomputation by the core.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+
+from cmdf_ros.core.cmdf import run_network
+from cmdf_ros.core.scenario import load_scenario
+from cmdf_ros.core.scenario import parse_scenario
+import netutil
+import numpy as np
+import pytest
+import yaml
+
+pytestmark = pytest.mark.network
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+STEPS = 60
+PERIOD = 0.1
+DROP = {2: 4, 3: 7}
+EARLY = {1: 5}
+
+
+def _scenario(tmp_path):
+    """robots_gps without the actual covariances (a real deployment does not know them)."""
+    base = load_scenario(netutil.scenario_path('robots_gps'))
+    data = base.to_dict()
+    data['model'].pop('Q', None)
+    data['model'].get('constant_velocity', {}).pop('q_actual', None)
+    for sensor in data['sensors']:
+        sensor.pop('R', None)
+    data['timing'] = {'period': PERIOD, 'epoch': 0.0}
+    data['steps'] = STEPS
+    path = tmp_path / 'robots_real.yaml'
+    path.write_text(yaml.safe_dump(data))
+    scenario = parse_scenario(data)
+    assert not scenario.has_actual and scenario.timing is not None
+    return path, scenario
+
+
+def _log(path):
+    meas, odo = {}, []
+    with open(path, encoding='utf-8') as f:
+        for line in f:
+            item = json.loads(line)
+            if 'odometry' in item:
+                odo.append(item)
+            else:
+                # The latest stamp of a window wins (the publisher sends in stamp order).
+                meas[(item['topic'], item['k'])] = item
+    return meas, odo
+
+
+def test_real_time_network_from_an_independent_publisher(tmp_path):
+    """60 steps, no stall; y as published; estimates as the core recomputes; Odometry too."""
+    path, scenario = _scenario(tmp_path)
+    topics = [s.input.topic for s in scenario.sensors]
+    log = tmp_path / 'published.jsonl'
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        publisher = subprocess.Popen(
+            [sys.executable, os.path.join(HERE, 'timed_publisher.py'), '--topics',
+             ','.join(topics), '--period', str(PERIOD), '--jitter', '0.02',
+             '--drop', ','.join(f'{i}:{m}' for i, m in DROP.items()),
+             '--early', ','.join(f'{i}:{m}' for i, m in EARLY.items()),
+             '--odometry', 's1/odometry,s4/odometry', '--log', str(log)],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        record = tmp_path / 'rec.jsonl'
+        try:
+            argv = [sys.executable, '-m', 'cmdf_ros.tools.launch', str(path), '--steps',
+                    str(STEPS), '--record', str(record), '--domain-id', str(dom), '--json',
+                    '--timeout', '120']
+            rc, out, err = netutil.finish(netutil.start(argv, env), 150)
+        finally:
+            publisher.send_signal(signal.SIGTERM)
+            publisher.communicate(timeout=20)
+    assert rc == 0, err
+    records = netutil.read_record(record)
+    ks = [r['k'] for r in records]
+    k0 = ks[0]
+    assert ks == list(range(k0, k0 + STEPS)), 'steps missing or out of order'
+    meas, odo = _log(log)
+    timing = scenario.timing
+    ys = []
+    for r in records:
+        k = r['k']
+        assert r['truth'] is None
+        row = []
+        for i, topic in enumerate(topics, start=1):
+            est = r['estimates'][str(i)]
+            sent = meas.get((topic, k))
+            if i in DROP and k % DROP[i] == 0:
+                assert sent is None
+            if sent is None:
+                assert est['y'] is None and est['y_stamp'] is None, (k, i)
+                row.append(None)
+                continue
+            assert est['y'] == sent['y'], (k, i, est['y'], sent['y'])
+            assert abs(est['y_stamp'] - (sent['sec'] + sent['nanosec'] * 1e-9)) < 1e-6
+            assert timing.step_of(est['y_stamp']) == k
+            row.append(np.array(sent['y']))
+        ys.append(row)
+        # The monitor wrote each step within one period of its window closing.
+        assert r['stamp'] - timing.end(k) < PERIOD, (k, r['stamp'] - timing.end(k))
+    # Windows without a measurement: each of sensor 2's 4th and 3's 7th steps, at least.
+    dropped = sum(y is None for row in ys for y in row)
+    assert dropped >= STEPS // 4 + STEPS // 7 - 2
+    assert records[-1]['estimates']['1']['counters']['superseded'] >= STEPS // 5 - 1
+    # Estimates and Sigma^f: the core's filters on the recorded measurements, from x0, P0.
+    x, P = run_network(scenario, ys)
+    for k, r in enumerate(records):
+        for i in range(1, scenario.N + 1):
+            est = r['estimates'][str(i)]
+            np.testing.assert_allclose(est['x'], x[k, i - 1], rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(est['sigma_f'], P[k, i - 1], rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(r['indices'][str(i)]['sigma_f'], P[k, i - 1],
+                                       rtol=1e-9, atol=1e-12)
+            assert r['indices'][str(i)]['sigma'] is None
+    # Odometry of sensors 1 and 4: stamped t0 + kT, the same numbers as the estimates.
+    out_spec = scenario.output
+    by_step = {(o['odometry'], timing.step_of((o['sec'], o['nanosec']))): o for o in odo}
+    seen = 0
+    for k, r in enumerate(records):
+        for i in (1, 4):
+            o = by_step.get((f's{i}/odometry', r['k']))
+            if o is None:
+                continue
+            seen += 1
+            assert abs(o['sec'] + o['nanosec'] * 1e-9 - timing.end(r['k'])) < 1e-6
+            assert o['frame_id'] == out_spec.frame_id
+            np.testing.assert_allclose(o['position'][:2], x[k, i - 1][list(out_spec.position)],
+                                       rtol=1e-12)
+            np.testing.assert_allclose(o['velocity'][:2], x[k, i - 1][list(out_spec.velocity)],
+                                       rtol=1e-12)
+            cov = np.array(o['pose_cov']).reshape(6, 6)
+            pos = list(out_spec.position)
+            np.testing.assert_allclose(cov[:2, :2], P[k, i - 1][np.ix_(pos, pos)], rtol=1e-12)
+            assert cov[2, 2] >= 1e6 and cov[0, 2] == 0.0       # z: not in the state
+    got = sorted((t, k - k0) for t, k in by_step)
+    assert seen >= 2 * STEPS - 4, f'only {seen} odometry messages of {2 * STEPS}: {got}'
