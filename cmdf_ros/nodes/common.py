@@ -10,6 +10,7 @@ scenario or parameter into one line on stderr and exit status 2.
 from dataclasses import dataclass
 from dataclasses import field
 from dataclasses import fields
+import faulthandler
 import os
 import sys
 import threading
@@ -283,6 +284,10 @@ def _exit_watchdog(prog, node):
         os._exit(node.exit_code)
 
     threading.Thread(target=watch, name='exit-watchdog', daemon=True).start()
+    # A thread cannot run while another holds the GIL in a C call that never returns (seen in
+    # the executor's teardown): faulthandler's C watchdog needs no GIL. It prints where every
+    # thread is and exits with status 1, late enough to leave the thread the normal exit.
+    faulthandler.dump_traceback_later(2 * EXIT_GRACE + 5.0, exit=True)
 
 
 class _Group:
@@ -309,7 +314,7 @@ class _Group:
 
 def run(node_class, prog, args=None):
     """
-    Run one node until it is done, Ctrl-C or shutdown; return the exit status.
+    Run one node until it is done, Ctrl-C or shutdown; exit with its status.
 
     The node class takes no arguments, has a `done` rclpy Future (completed when the node has
     finished its work) and an `exit_code`. A bad scenario or parameter gives
@@ -320,10 +325,11 @@ def run(node_class, prog, args=None):
 
 def run_nodes(make_nodes, prog, args=None):
     """
-    Run the nodes `make_nodes()` returns in one executor until all are done; return the status.
+    Run the nodes `make_nodes()` returns in one executor until all are done; exit the process.
 
-    The largest exit status of the nodes; 2 with one line for a bad scenario or parameter.
-    Once every node is done the exit watchdog makes sure the process ends.
+    The status is the largest exit status of the nodes; 2 with one line for a bad scenario or
+    parameter. Once every node is done the exit watchdog makes sure the process ends, and
+    after the nodes are destroyed and rclpy is shut down the process leaves at once (`_leave`).
     """
     try:
         rclpy.init(args=args)
@@ -332,6 +338,8 @@ def run_nodes(make_nodes, prog, args=None):
         return 2
     nodes = []
     group = _Group(nodes)
+    executor = None
+    status = 0
     try:
         for node in make_nodes():
             nodes.append(node)
@@ -346,13 +354,31 @@ def run_nodes(make_nodes, prog, args=None):
             if not pending:
                 break
             executor.spin_until_future_complete(pending[0].done, timeout_sec=1.0)
-        return group.exit_code
+        status = group.exit_code
     except (ScenarioError, ParamError, ParameterException, ActualCovariancesUnknown) as err:
         print(f'{prog}: error: {_one_line(err)}', file=sys.stderr)
-        return 2
+        status = 2
     except (KeyboardInterrupt, ExternalShutdownException):
-        return group.exit_code
+        status = group.exit_code
     finally:
         for node in nodes:
+            if executor is not None:
+                executor.remove_node(node)
             node.destroy_node()
         rclpy.try_shutdown()
+    _leave(status, executor)
+
+
+def _leave(status, executor):
+    """
+    End the process with `status` now: the work is done, rclpy is shut down.
+
+    `executor` stays referenced until then, so that nothing destroys it.
+
+    The interpreter's own teardown would destroy the EventsExecutor, and its destructor was
+    seen to spin for ever holding the GIL (a done sensor at 100% CPU in
+    EventHandler.__exit__, after rclpy.try_shutdown), where no watchdog thread can run.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
