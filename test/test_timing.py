@@ -62,31 +62,39 @@ def _log(path):
     return meas, odo
 
 
-def test_real_time_network_from_an_independent_publisher(tmp_path):
-    """60 steps, no stall; y as published; estimates as the core recomputes; Odometry too."""
-    path, scenario = _scenario(tmp_path)
-    topics = [s.input.topic for s in scenario.sensors]
+def _run(tmp_path, scenario_path, topics, steps, publisher_args=(), launch_args=()):
+    """Run the publisher and cmdf-launch; return (rc, stderr, records, publisher log path)."""
     log = tmp_path / 'published.jsonl'
+    record = tmp_path / 'rec.jsonl'
     with netutil.domain() as dom:
         env = netutil.ros_env(dom, tmp_path / 'log')
         publisher = subprocess.Popen(
             [sys.executable, os.path.join(HERE, 'timed_publisher.py'), '--topics',
-             ','.join(topics), '--period', str(PERIOD), '--jitter', '0.02',
-             '--drop', ','.join(f'{i}:{m}' for i, m in DROP.items()),
-             '--early', ','.join(f'{i}:{m}' for i, m in EARLY.items()),
-             '--odometry', 's1/odometry,s4/odometry', '--log', str(log)],
+             ','.join(topics), '--period', str(PERIOD), '--log', str(log)]
+            + list(publisher_args),
             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        record = tmp_path / 'rec.jsonl'
         try:
-            argv = [sys.executable, '-m', 'cmdf_ros.tools.launch', str(path), '--steps',
-                    str(STEPS), '--record', str(record), '--domain-id', str(dom), '--json',
-                    '--timeout', '120']
+            argv = [sys.executable, '-m', 'cmdf_ros.tools.launch', str(scenario_path),
+                    '--steps', str(steps), '--record', str(record), '--domain-id', str(dom),
+                    '--json', '--timeout', '120'] + list(launch_args)
             rc, out, err = netutil.finish(netutil.start(argv, env), 150)
         finally:
             publisher.send_signal(signal.SIGTERM)
             publisher.communicate(timeout=20)
+    records = netutil.read_record(record) if rc == 0 else []
+    return rc, err, records, log
+
+
+def test_real_time_network_from_an_independent_publisher(tmp_path):
+    """60 steps, no stall; y as published; estimates as the core recomputes; Odometry too."""
+    path, scenario = _scenario(tmp_path)
+    topics = [s.input.topic for s in scenario.sensors]
+    rc, err, records, log = _run(
+        tmp_path, path, topics, STEPS,
+        ['--jitter', '0.02', '--drop', ','.join(f'{i}:{m}' for i, m in DROP.items()),
+         '--early', ','.join(f'{i}:{m}' for i, m in EARLY.items()),
+         '--odometry', 's1/odometry,s4/odometry'])
     assert rc == 0, err
-    records = netutil.read_record(record)
     ks = [r['k'] for r in records]
     k0 = ks[0]
     assert ks == list(range(k0, k0 + STEPS)), 'steps missing or out of order'
@@ -149,3 +157,38 @@ def test_real_time_network_from_an_independent_publisher(tmp_path):
             assert cov[2, 2] >= 1e6 and cov[0, 2] == 0.0       # z: not in the state
     got = sorted((t, k - k0) for t, k in by_step)
     assert seen >= 2 * STEPS - 4, f'only {seen} odometry messages of {2 * STEPS}: {got}'
+
+
+def test_use_sim_time_makes_the_steps_follow_clock(tmp_path):
+    """With use_sim_time the steps are the windows of /clock, far from the wall clock's."""
+    path, scenario = _scenario(tmp_path)
+    topics = [s.input.topic for s in scenario.sensors]
+    params = tmp_path / 'sim.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    use_sim_time: true\n')
+    offset = 5000.0
+    rc, err, records, log = _run(tmp_path, path, topics, 20, ['--clock', str(offset)],
+                                 ['--params-file', str(params)])
+    assert rc == 0, err
+    ks = [r['k'] for r in records]
+    assert ks == list(range(ks[0], ks[0] + 20))
+    timing = scenario.timing
+    # Steps of simulated time: near offset / T, nowhere near the wall clock's steps.
+    assert offset / PERIOD < ks[0] < (offset + 120.0) / PERIOD
+    meas, _ = _log(log)
+    ys = []
+    for r in records:
+        row = []
+        for i, topic in enumerate(topics, start=1):
+            sent = meas.get((topic, r['k']))
+            est = r['estimates'][str(i)]
+            assert (est['y'] is None) == (sent is None)
+            assert sent is None or est['y'] == sent['y']
+            if sent is not None:
+                assert timing.step_of(est['y_stamp']) == r['k']
+            row.append(None if sent is None else np.array(sent['y']))
+        ys.append(row)
+    x, P = run_network(scenario, ys)
+    for k, r in enumerate(records):
+        for i in range(1, scenario.N + 1):
+            np.testing.assert_allclose(r['estimates'][str(i)]['x'], x[k, i - 1], rtol=1e-9,
+                                       atol=1e-12)

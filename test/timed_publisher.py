@@ -4,6 +4,7 @@ A stand-in for real sensor drivers, independent of cmdf_ros: plain rclpy and geo
 
     python test/timed_publisher.py --topics /r1/target,/r2/target --period 0.1 --log out.jsonl
         [--epoch 0] [--jitter 0.02] [--drop 2:4,3:7] [--early 1:5] [--odometry s1/odometry,...]
+        [--clock OFFSET]
 
 Every window (epoch + (k-1) period, epoch + k period] it publishes one
 geometry_msgs/PointStamped per topic, stamped near the middle of the window (moved by up to
@@ -12,7 +13,9 @@ when k % M == 0; `--early I:M` sends topic I an extra, earlier measurement in th
 k % M == 0 (the later one must be the one used). Each published measurement is a line of --log:
 {"topic", "k", "sec", "nanosec", "y"}; each nav_msgs/Odometry received on an --odometry topic is
 a line {"odometry", "sec", "nanosec", "position", "velocity", "pose_cov", "twist_cov"}.
-Runs until SIGINT/SIGTERM.
+With --clock it also publishes /clock (rosgraph_msgs/Clock, every 5 ms): simulated time
+OFFSET + the wall time since it started, and stamps and windows follow that clock (for nodes
+with use_sim_time). Runs until SIGINT/SIGTERM.
 """
 
 import argparse
@@ -51,6 +54,7 @@ def main():
     p.add_argument('--odometry', default='')
     p.add_argument('--seed', type=int, default=1)
     p.add_argument('--log', required=True)
+    p.add_argument('--clock', type=float, default=None)
     args = p.parse_args()
     topics = args.topics.split(',')
     drop, early = _pairs(args.drop), _pairs(args.early)
@@ -61,6 +65,24 @@ def main():
     log = open(args.log, 'w', encoding='utf-8')
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     pubs = [node.create_publisher(PointStamped, t, qos) for t in topics]
+    wall0 = time.time()
+    if args.clock is None:
+        now = time.time
+    else:
+        from rosgraph_msgs.msg import Clock
+
+        clock_pub = node.create_publisher(Clock, '/clock', 10)
+
+        def now():
+            return args.clock + time.time() - wall0
+
+        def tick():
+            msg = Clock()
+            t = now()
+            msg.clock.sec = math.floor(t)
+            msg.clock.nanosec = min(int((t - msg.clock.sec) * 1e9), 999_999_999)
+            clock_pub.publish(msg)
+        node.create_timer(0.005, tick)
 
     def on_odometry(topic):
         def callback(msg):
@@ -94,13 +116,13 @@ def main():
                 for _ in topics]
 
     signal.signal(signal.SIGTERM, lambda *a: (_ for _ in ()).throw(KeyboardInterrupt()))
-    k = math.floor((time.time() - t0) / T) + 2
+    k = math.floor((now() - t0) / T) + 2
     try:
         while rclpy.ok():
             stamps = step_stamps(k)
             due = min(stamps)
-            while time.time() < due:
-                rclpy.spin_once(node, timeout_sec=max(0.0, min(0.01, due - time.time())))
+            while now() < due:
+                rclpy.spin_once(node, timeout_sec=max(0.0, min(0.005, due - now())))
             for i in range(1, len(topics) + 1):
                 if i in drop and k % drop[i] == 0:
                     continue

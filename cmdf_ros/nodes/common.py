@@ -34,26 +34,24 @@ from ..core.errors import ScenarioError
 from ..core.scenario import load_scenario
 from ..protocol.startup import EndpointBarrier
 
+
+def _reliable(history, depth, durability):
+    return QoSProfile(history=history, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=durability)
+
+
 # Filter traffic: nothing may be lost (KEEP_LAST drops unacknowledged samples under bursts,
 # KEEP_ALL does not) and a late joiner has no use for old rounds (volatile).
-RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.VOLATILE)
+RELIABLE_ALL = _reliable(HistoryPolicy.KEEP_ALL, 1, DurabilityPolicy.VOLATILE)
 
 # Ready flags and steady states: the last value, also for subscribers that join later.
-LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                     reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED = _reliable(HistoryPolicy.KEEP_LAST, 1, DurabilityPolicy.TRANSIENT_LOCAL)
 
 # A reader of latched topics with many writers (every sensor publishes a ready flag).
-LATCHED_READER = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
-                            reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED_READER = _reliable(HistoryPolicy.KEEP_ALL, 1, DurabilityPolicy.TRANSIENT_LOCAL)
 
 # /diagnostics as every diagnostics tool expects it (the rclpy default profile).
-DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
+DIAGNOSTICS_QOS = _reliable(HistoryPolicy.KEEP_LAST, 10, DurabilityPolicy.VOLATILE)
 
 TRUTH_TOPIC = 'truth'
 READY_TOPIC = 'ready'
