@@ -9,10 +9,13 @@ phi_terms_from_coefficients), so a fault changes the weights but never the bookk
 """
 
 import json
+import os
 import pathlib
 import re
+import signal
 import subprocess
 import sys
+import time
 
 from cmdf_ros.core.cmdf import correct
 from cmdf_ros.core.cmdf import local_information
@@ -320,3 +323,73 @@ def test_undetectable_model_is_reported_not_nan(tmp_path):
     assert all(e['health'] & 8 for e in records[-1]['estimates'].values())
     table = json.loads(out)
     assert all(row['status'].startswith('ERROR') for row in table['sensors']), table
+
+
+def _pid_of(name, dom):
+    """Return the pid of this run's process whose node is `name` (by its argv and domain)."""
+    for pid in filter(str.isdigit, os.listdir('/proc')):
+        try:
+            with open(f'/proc/{pid}/cmdline', 'rb') as f:
+                argv = f.read().split(b'\0')
+            with open(f'/proc/{pid}/environ', 'rb') as f:
+                environ = f.read().split(b'\0')
+        except OSError:
+            continue
+        if (f'__node:={name}'.encode() in argv
+                and f'ROS_DOMAIN_ID={dom}'.encode() in environ):
+            return int(pid)
+    return None
+
+
+@pytest.mark.parametrize('restart', [False, True], ids=['gone', 'restarted'])
+def test_a_sensor_killed_from_outside_is_a_fault_not_the_end(tmp_path, restart):
+    """
+    kill -9 of sensor 3 by someone else, mid-run: reported, the run goes on and finishes.
+
+    The record is complete (every step), sensor 3 is absent after its death (or back after the
+    restart), and every estimate of the survivors is finite and equal to the offline replay.
+    """
+    name, steps = 'cv2d', 150 if restart else 60
+    scenario = load_scenario(netutil.scenario_path(name))
+    params = tmp_path / 'faults.yaml'
+    params.write_text(PARAMS)
+    record = tmp_path / 'rec.jsonl'
+    extra = ['--params-file', str(params)]
+    if restart:
+        # At 10 steps/s the run lasts long enough for the new process to start and rejoin.
+        extra += ['--restart-after', '0.5', '--mode', 'rate', '--rate', '10']
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        proc = netutil.start(netutil.launch_argv(name, steps, record, dom, timeout=TIMEOUT,
+                                                 extra=extra), env)
+        try:
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and (
+                    not record.exists() or len(record.read_text().splitlines()) < 15):
+                time.sleep(0.05)
+            pid = _pid_of('sensor_3', dom)
+            assert pid is not None, 'sensor_3 not found'
+            os.kill(pid, signal.SIGKILL)
+            killed_at = len(record.read_text().splitlines())
+            rc, out, err = netutil.finish(proc, TIMEOUT + 30)
+        finally:
+            netutil.stop(proc)
+    assert rc == 0, err
+    assert 'sensor 3 (pid' in err and 'died by signal SIGKILL' in err
+    records = netutil.read_record(record)
+    assert [r['k'] for r in records] == list(range(1, steps + 1))
+    missing = [r['k'] for r in records if '3' not in r['estimates']]
+    assert missing and min(missing) >= killed_at - 1
+    if not restart:
+        assert missing == list(range(min(missing), steps + 1))
+    else:
+        assert 'restarted sensor 3' in err
+        assert '3' in records[-1]['estimates'], 'sensor 3 did not come back'
+    for r in records:
+        for e in r['estimates'].values():
+            assert np.all(np.isfinite(e['x'])) and np.all(np.isfinite(e['sigma_f']))
+        assert set(r['estimates']) >= {'1', '2', '4', '5', '6'}
+    _check_indices(records, _offline(scenario, _merge_late(records)))
+    table = json.loads(out)
+    row3 = next(row for row in table['sensors'] if row['id'] == 3)
+    assert 'died' in row3['faults']

@@ -79,8 +79,9 @@ def build_parser():
                         'K, right after its round-R pair was acknowledged (the sensor kills '
                         'itself there); repeatable')
     p.add_argument('--restart-after', type=float_at_least(0.0), default=None, metavar='T',
-                   help='start every killed sensor again, with the same command line, T s '
-                        'after its kill')
+                   help='start every killed sensor (--kill, or one that died by any signal '
+                        'or exit after the first step) again, with the same command line, T s '
+                        'after its death')
     p.add_argument('--simulate', action='store_true',
                    help='timing scenarios: simulate every sensor\'s driver (publish its input '
                         'message type on its input topic at the step times) instead of '
@@ -187,8 +188,9 @@ def validate(args):
     _check_kills(args.kill, scenario, steps)
     if args.kill and args.sensors_per_process > 1:
         raise CliError('--kill: needs one process per sensor (--sensors-per-process 1)')
-    if args.restart_after is not None and not args.kill:
-        raise CliError('--restart-after: needs --kill')
+    if args.restart_after is not None and args.sensors_per_process > 1:
+        # A sensor that dies, killed or not, is restarted as the process it was.
+        raise CliError('--restart-after: needs one process per sensor (--sensors-per-process 1)')
     timeout = args.timeout
     if timeout is None:
         timeout = DEFAULT_TIMEOUT if steps else 0.0

@@ -82,10 +82,47 @@ class Faults:
                         f'of step {step}{when}')
             self.events.setdefault(sensor, []).append(f'killed@{step}:{rnd}')
             if self.restart_after is not None:
-                argv = list(c.argv)
-                cut = argv.index(f"kill_at:='{step}:{rnd}'")
-                del argv[cut - 1:cut + 1]
-                self._restarts.append((time.monotonic() + self.restart_after, sensor, argv))
+                self._restarts.append((time.monotonic() + self.restart_after, sensor,
+                                       self._without_kill_at(c.argv)))
+
+    def outside_deaths(self, children, started):
+        """
+        Take sensors that died by themselves (a signal from outside, a crash) as faults.
+
+        Once the network has `started` (a step is recorded), a sensor process that ends with
+        anything but 0 is a fault like a --kill: reported, gone without (its neighbours'
+        deadlines and the monitor's evidence rule handle it) and restarted after
+        --restart-after. Before the first step it is a failure to start, not a fault.
+        """
+        if not started:
+            return
+        for c in children:
+            status = c.poll()
+            if c.killed or status in (None, 0) or self.expected_death(c):
+                continue
+            sensor = _sensor_of(c.name)
+            if sensor is None:
+                continue
+            c.killed = True
+            how = (f'signal {signal.Signals(-status).name}' if status < 0
+                   else f'exit status {status}')
+            self.report(f'sensor {sensor} (pid {c.proc.pid}) died by {how}, not by '
+                        'cmdf-launch; the network goes on without it'
+                        + ('' if self.restart_after is None else
+                           f', restart in {self.restart_after:g} s'))
+            self.events.setdefault(sensor, []).append(f'died ({how})')
+            if self.restart_after is not None:
+                self._restarts.append((time.monotonic() + self.restart_after, sensor,
+                                       self._without_kill_at(c.argv)))
+
+    @staticmethod
+    def _without_kill_at(argv):
+        argv = list(argv)
+        for n, item in enumerate(argv):
+            if item.startswith('kill_at:='):
+                del argv[n - 1:n + 1]
+                break
+        return argv
 
     def poll(self, children, env, run_dir):
         """Carry out the kills the plant waits for and the restarts that are due."""
@@ -105,10 +142,10 @@ class Faults:
         for item in [r for r in self._restarts if r[0] <= now]:
             self._restarts.remove(item)
             _, sensor, argv = item
-            runs = sum(1 for e in self.events[sensor] if e == 'restarted') + 1
+            runs = sum(1 for e in self.events.get(sensor, ()) if e == 'restarted') + 1
             child = Child(f'sensor_{sensor}.restart{runs}', argv, env, run_dir, restarted=True)
             children.append(child)
-            self.events[sensor].append('restarted')
+            self.events.setdefault(sensor, []).append('restarted')
             self.report(f'restarted sensor {sensor} (pid {child.proc.pid})')
 
     def _kill(self, step, children):
@@ -133,3 +170,9 @@ class Faults:
         """Tell whether the run is complete: plant, monitor and every unkilled sensor done."""
         # A restarted sensor that has not caught up by now is stopped with the others.
         return all(c.poll() == 0 for c in children if not c.killed and not c.restarted)
+
+
+def _sensor_of(name):
+    """Return the sensor id of a child named sensor_<i> (or sensor_<i>.restart<n>), else None."""
+    match = re.fullmatch(r'sensor_(\d+)(\.restart\d+)?', name)
+    return int(match.group(1)) if match else None

@@ -89,6 +89,7 @@ def run(args, checked, stream=None):
         while True:
             time.sleep(0.1)
             done = tail.poll()
+            faults.outside_deaths(children, done > 0)
             faults.poll(children, env, run_dir)
             failed = _failed(children, faults)
             if failed:
