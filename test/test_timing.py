@@ -3,10 +3,12 @@ Real sensors, real time: a network driven by an independent publisher, without a
 
 test/timed_publisher.py (plain rclpy, no cmdf_ros code) plays four robots' drivers at 10 Hz:
 geometry_msgs/PointStamped on /robot<i>/target, stamps jittered inside each window, sensor 2
-missing every 4th step, sensor 3 every 7th, and sensor 1 sent an extra, earlier measurement
-every 5th step (the later one must be used). cmdf-launch runs the four sensors and the monitor
-only (the scenario has timing and inputs, and no actual covariances: nobody knows them). The
-checks are against what the publisher logged and an offline recomputation by the core.
+missing every 4th step, sensor 3 every 7th, sensor 1 sent an extra, earlier measurement
+every 5th step (the later one must be used), and sensor 4 a later one with NaN in it every
+6th step (it must be dropped and counted, never used). cmdf-launch runs the four sensors and
+the monitor only (the scenario has timing and inputs, and no actual covariances: nobody knows
+them). The checks are against what the publisher logged and an offline recomputation by the
+core.
 """
 
 import json
@@ -30,6 +32,7 @@ STEPS = 60
 PERIOD = 0.1
 DROP = {2: 4, 3: 7}
 EARLY = {1: 5}
+NAN = {4: 6}
 
 
 def _scenario(tmp_path):
@@ -93,6 +96,7 @@ def test_real_time_network_from_an_independent_publisher(tmp_path):
         tmp_path, path, topics, STEPS,
         ['--jitter', '0.02', '--drop', ','.join(f'{i}:{m}' for i, m in DROP.items()),
          '--early', ','.join(f'{i}:{m}' for i, m in EARLY.items()),
+         '--nan', ','.join(f'{i}:{m}' for i, m in NAN.items()),
          '--odometry', 's1/odometry,s4/odometry'])
     assert rc == 0, err
     ks = [r['k'] for r in records]
@@ -120,11 +124,13 @@ def test_real_time_network_from_an_independent_publisher(tmp_path):
             row.append(np.array(sent['y']))
         ys.append(row)
         # The monitor wrote each step within one period of its window closing.
-        assert r['stamp'] - timing.end(k) < PERIOD, (k, r['stamp'] - timing.end(k))
+        assert r['stamp'] - timing.end(k) < PERIOD, (k - k0, r['stamp'] - timing.end(k))
     # Windows without a measurement: each of sensor 2's 4th and 3's 7th steps, at least.
     dropped = sum(y is None for row in ys for y in row)
     assert dropped >= STEPS // 4 + STEPS // 7 - 2
     assert records[-1]['estimates']['1']['counters']['superseded'] >= STEPS // 5 - 1
+    # Sensor 4's NaN messages were dropped and counted, the good one of the window used.
+    assert records[-1]['estimates']['4']['counters']['malformed'] >= STEPS // 6 - 1
     # Estimates and Sigma^f: the core's filters on the recorded measurements, from x0, P0.
     x, P = run_network(scenario, ys)
     for k, r in enumerate(records):

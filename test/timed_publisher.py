@@ -51,13 +51,14 @@ def main():
     p.add_argument('--jitter', type=float, default=0.02)
     p.add_argument('--drop', default='')
     p.add_argument('--early', default='')
+    p.add_argument('--nan', default='')
     p.add_argument('--odometry', default='')
     p.add_argument('--seed', type=int, default=1)
     p.add_argument('--log', required=True)
     p.add_argument('--clock', type=float, default=None)
     args = p.parse_args()
     topics = args.topics.split(',')
-    drop, early = _pairs(args.drop), _pairs(args.early)
+    drop, early, nan = _pairs(args.drop), _pairs(args.early), _pairs(args.nan)
     rng = random.Random(args.seed)
     T, t0 = args.period, args.epoch
     rclpy.init()
@@ -98,13 +99,18 @@ def main():
     for topic in filter(None, args.odometry.split(',')):
         node.create_subscription(Odometry, topic, on_odometry(topic), 10)
 
-    def publish(i, k, stamp):
+    def publish(i, k, stamp, bad=False):
         msg = PointStamped()
         sec = math.floor(stamp)
         msg.header.stamp.sec = sec
         msg.header.stamp.nanosec = min(int(round((stamp - sec) * 1e9)), 999_999_999)
         msg.header.frame_id = 'map'
         y = [rng.gauss(10.0 * i, 3.0), rng.gauss(-5.0, 3.0)]
+        if bad:
+            # Not logged: a message with NaN must never be used.
+            msg.point.x, msg.point.y = float('nan'), y[1]
+            pubs[i - 1].publish(msg)
+            return
         msg.point.x, msg.point.y = y
         pubs[i - 1].publish(msg)
         log.write(json.dumps({'topic': topics[i - 1], 'k': k, 'sec': msg.header.stamp.sec,
@@ -129,6 +135,9 @@ def main():
                 if i in early and k % early[i] == 0:
                     publish(i, k, t0 + (k - 1) * T + 0.1 * T)
                 publish(i, k, stamps[i - 1])
+                if i in nan and k % nan[i] == 0:
+                    # Stamped later in the window than the good one: it would win if used.
+                    publish(i, k, stamps[i - 1] + 1e-3, bad=True)
             log.flush()
             k += 1
     except (KeyboardInterrupt, ExternalShutdownException):
