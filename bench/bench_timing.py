@@ -58,7 +58,7 @@ def ring_scenario(path, N, L, steps):
 
 
 def latencies(records, scenario):
-    """Return the latencies (s) of every estimate after the warm-up."""
+    """Return how late (s) every estimate after the warm-up came, from its window's end."""
     timing = scenario.timing
     out = []
     for r in records[WARMUP:]:

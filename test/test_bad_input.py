@@ -153,7 +153,8 @@ def test_every_broken_scenario_through_every_executable(tmp_path):
     ('sensor', ['-p', 'sensor_id:=7'], 'sensor_id'),
     ('sensor', ['-p', 'sensor_id:=abc'], 'sensor_id'),
     ('sensor', ['-p', 'sensor_id:=1', '-p', 'round_deadline:=-1.0'], 'round_deadline'),
-    ('sensor', ['-p', 'sensor_id:=1', '-p', 'round_deadline:=5'], 'round_deadline'),
+    ('sensor', ['-p', 'sensor_id:=1', '-p', 'round_deadline:=soon'], 'round_deadline'),
+    ('sensor', ['-p', 'sensor_id:=1.0'], 'sensor_id'),
     ('sensor', ['-p', 'sensor_id:=1', '-p', 'consensus_rounds:=-2'], 'consensus_rounds'),
     ('sensor', ['-p', 'sensor_id:=1', '-p', 'steps:=1.5'], 'steps'),
     ('sensor', ['-p', 'sensor_id:=1', '-p', "kill_at:='10'"], 'kill_at'),
@@ -204,3 +205,19 @@ def test_a_node_that_is_done_exits_even_if_shutdown_hangs():
                          timeout=20, cwd=netutil.REPO)
     assert res.returncode == 3 and time.monotonic() - began < 15
     assert 'sensor: warning: shutdown did not finish within 0.2 s' in res.stderr
+
+
+def test_a_float_parameter_takes_an_integer_and_a_wrong_type_is_named():
+    """`-p round_deadline:=5` is 5.0; a string or a float for an integer is refused by name."""
+    from cmdf_ros.nodes.common import _typed
+    from cmdf_ros.nodes.common import ParamError
+
+    assert _typed('round_deadline', 5, float) == 5.0
+    assert isinstance(_typed('round_deadline', 5, float), float)
+    assert _typed('steps', 7, int) == 7
+    for name, value, kind, shown in (('round_deadline', 'soon', float, 'a number'),
+                                     ('steps', 1.5, int, 'an integer'),
+                                     ('wait_for_monitor', 1, bool, 'true or false'),
+                                     ('round_deadline', True, float, 'a number')):
+        with pytest.raises(ParamError, match=f'^{name}: expected {shown}, got'):
+            _typed(name, value, kind)

@@ -344,7 +344,7 @@ def _pid_of(name, dom):
 @pytest.mark.parametrize('restart', [False, True], ids=['gone', 'restarted'])
 def test_a_sensor_killed_from_outside_is_a_fault_not_the_end(tmp_path, restart):
     """
-    kill -9 of sensor 3 by someone else, mid-run: reported, the run goes on and finishes.
+    A SIGKILL of sensor 3 by someone else, mid-run: reported, the run goes on to the end.
 
     The record is complete (every step), sensor 3 is absent after its death (or back after the
     restart), and every estimate of the survivors is finite and equal to the offline replay.

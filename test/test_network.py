@@ -94,12 +94,13 @@ def test_monitor_publishes_the_offline_indices(tmp_path):
             procs.append(netutil.start(echo + [f'{ns}/monitor/indices', '--count',
                                                str(N * steps)], env))
             procs.append(netutil.start(echo + [f'{ns}/monitor/steady', '--count', '1'], env))
+            procs.append(netutil.start(echo + ['/diagnostics', '--count', '1'], env))
             argv = netutil.launch_argv(name, steps, record, dom, timeout=RUN_TIMEOUT,
                                        extra=['--namespace', ns, '--indices-subscribers', '1'])
             procs.append(netutil.start(argv, env))
-            rc, out, err = netutil.finish(procs[2], RUN_TIMEOUT + 30)
+            rc, out, err = netutil.finish(procs[3], RUN_TIMEOUT + 30)
             assert rc == 0, f'cmdf-launch failed ({rc}):\n{out}\n{err}'
-            echoed = [netutil.finish(p, 30) for p in procs[:2]]
+            echoed = [netutil.finish(p, 30) for p in procs[:3]]
         finally:
             for p in procs:
                 netutil.stop(p)
@@ -127,6 +128,10 @@ def test_monitor_publishes_the_offline_indices(tmp_path):
     for key in ('sigma', 'sigma_f', 'sigma_t', 'sigma_t_prior'):
         assert_close(steady[key], getattr(ss, key), f'steady {key}')
     assert_close(steady['trace_bound'], ss.trace_bound, 'trace_bound')
+    # /diagnostics is global: the statuses name the network's namespace.
+    diag = netutil.yaml_docs(echoed[2][1])[0]
+    assert [s['name'] for s in diag['status']] == [f'cmdf_test/cmdf/sensor_{i}'
+                                                   for i in range(1, N + 1)]
 
 
 def test_300_steps_lose_no_round_and_mix_none(tmp_path):

@@ -70,6 +70,7 @@ from .errors import ScenarioError
 from .fields import check_keys, covariance, describe, frozen, integer, matrix, plain, string
 from .fields import SYMMETRY_RTOL, vector
 from .interfaces import Input, Output, parse_input, parse_output
+from .locate import find_scenario
 from .models import ConstantVelocity, parse_model
 from .timing import parse_timing, Timing
 from .topology import metropolis_weights, reachable
@@ -263,7 +264,12 @@ def _sensor_dict(sensor):
 
 
 def load_scenario(path):
-    """Read and validate a scenario YAML file; raise ScenarioError on any problem."""
+    """
+    Read and validate a scenario YAML file; raise ScenarioError on any problem.
+
+    A bare name that is not a file here is one of the installed scenarios (core.locate).
+    """
+    path = find_scenario(path)
     source = str(path)
     try:
         with open(path, encoding='utf-8') as stream:

@@ -130,15 +130,29 @@ def declare_params(node, cls):
     values = {}
     for f in fields(cls):
         meta = f.metadata
-        descriptor = ParameterDescriptor(description=meta['description'], read_only=True)
+        # Dynamic typing, checked here: `-p round_deadline:=5` is an integer to rclpy, and a
+        # float parameter must take it (rclpy alone would refuse it as the wrong type).
+        descriptor = ParameterDescriptor(description=meta['description'], read_only=True,
+                                         dynamic_typing=True)
         node.declare_parameter(f.name, f.default, descriptor)
-        value = node.get_parameter(f.name).value
+        value = _typed(f.name, node.get_parameter(f.name).value, type(f.default))
         check = meta.get('check')
         problem = check(value) if check is not None else None
         if problem:
             raise ParamError(f.name, problem)
         values[f.name] = value
     return cls(**values)
+
+
+def _typed(name, value, kind):
+    """Return a parameter value as `kind` (an int for a float is fine), else a ParamError."""
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if value is None or type(value) is not kind:
+        shown = {bool: 'true or false', int: 'an integer', float: 'a number',
+                 str: 'a string'}.get(kind, kind.__name__)
+        raise ParamError(name, f'expected {shown}, got {value!r}')
+    return value
 
 
 def resolve_steps(steps, scenario):
@@ -363,8 +377,21 @@ def run_nodes(make_nodes, prog, args=None):
             if executor is not None:
                 executor.remove_node(node)
             node.destroy_node()
-        rclpy.try_shutdown()
+        _shutdown()
     _leave(status, executor)
+
+
+def _shutdown():
+    """
+    Shut the rclpy context down, without finalising rcl's logging.
+
+    rclpy_logging_fini was seen to hang for ever holding the GIL at the end of a sensor
+    (faulthandler: rclpy/context.py _logging_fini, from try_shutdown), where no watchdog
+    thread can run. The process ends right after this, and every log line is already written.
+    """
+    context = rclpy.get_default_context()
+    context._logging_initialized = False
+    rclpy.try_shutdown()
 
 
 def _leave(status, executor):

@@ -195,10 +195,12 @@ class MonitorNode(common.CmdfNode):
     def _publish_diagnostics(self):
         out = DiagnosticArray()
         out.header.stamp = self.get_clock().now().to_msg()
+        # /diagnostics is global: the namespace tells two networks of one domain apart.
+        prefix = '/'.join(p for p in (self.get_namespace().strip('/'), 'cmdf') if p)
         for st in self.core.statuses(time.monotonic(), self.started):
             level = DiagnosticStatus.STALE if st.level is None else _LEVEL_BYTES[st.level]
             out.status.append(DiagnosticStatus(
-                level=level, name=f'cmdf/sensor_{st.id}', message=st.message,
+                level=level, name=f'{prefix}/sensor_{st.id}', message=st.message,
                 hardware_id=f'sensor_{st.id}',
                 values=[KeyValue(key=key, value=_text(v)) for key, v in st.values.items()]))
         self.pub_diag.publish(out)
