@@ -32,3 +32,17 @@ def _rebuild_scenario_error(field, problem, source):
 
 class NotStabilisableError(ValueError):
     """A steady state does not exist (the stabilisability assumption fails)."""
+
+
+def one_line(text):
+    """
+    Return `text` (a string or an exception) as one line of an error or warning message.
+
+    Its non-blank lines are joined by single spaces, so nothing is lost when a message that
+    spans lines (a YAML parser's, an OS error's) is printed after a program prefix; an
+    exception without a message is shown by its class name.
+    """
+    joined = ' '.join(line.strip() for line in str(text).splitlines() if line.strip())
+    if not joined and isinstance(text, BaseException):
+        return type(text).__name__
+    return joined

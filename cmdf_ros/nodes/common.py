@@ -30,6 +30,7 @@ from rclpy.task import Future
 
 from ..codec.inputs import check_inputs
 from ..core.actual import ActualCovariancesUnknown
+from ..core.errors import one_line
 from ..core.errors import ScenarioError
 from ..core.scenario import load_scenario
 from ..protocol.startup import EndpointBarrier
@@ -271,11 +272,6 @@ def make_executor():
     return EventsExecutor()
 
 
-def _one_line(err):
-    text = str(err).strip() or type(err).__name__
-    return text.splitlines()[0]
-
-
 EXIT_GRACE = 10.0
 """Seconds a node that has finished its work may take to shut down before it just exits."""
 
@@ -346,7 +342,7 @@ def run_nodes(make_nodes, prog, args=None):
     try:
         rclpy.init(args=args)
     except Exception as err:  # noqa: B902 - rcl argument errors have no public class
-        print(f'{prog}: error: {_one_line(err)}', file=sys.stderr)
+        print(f'{prog}: error: {one_line(err)}', file=sys.stderr)
         return 2
     nodes = []
     group = _Group(nodes)
@@ -368,7 +364,7 @@ def run_nodes(make_nodes, prog, args=None):
             executor.spin_until_future_complete(pending[0].done, timeout_sec=1.0)
         status = group.exit_code
     except (ScenarioError, ParamError, ParameterException, ActualCovariancesUnknown) as err:
-        print(f'{prog}: error: {_one_line(err)}', file=sys.stderr)
+        print(f'{prog}: error: {one_line(err)}', file=sys.stderr)
         status = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         status = group.exit_code

@@ -8,6 +8,8 @@ never argparse's own usage dump; imported at start-up, so it imports nothing hea
 import argparse
 import math
 
+from ..core.errors import one_line  # noqa: F401 - the tools take it from here
+
 EXIT_OK = 0
 EXIT_FAILED = 1
 """A run failed (cmdf-launch) or an output file could not be written (cmdf-analyze)."""
@@ -22,16 +24,6 @@ class CliError(Exception):
         """Keep the message (without the program prefix) and the exit status."""
         super().__init__(message)
         self.status = status
-
-
-def one_line(text):
-    """
-    Return `text` (a string or an exception) as one line of an error or warning message.
-
-    Its non-blank lines are joined by single spaces, so nothing is lost when a message that
-    spans lines (a YAML parser's, an OS error's) is printed after a program prefix.
-    """
-    return ' '.join(line.strip() for line in str(text).splitlines() if line.strip())
 
 
 class Parser(argparse.ArgumentParser):
