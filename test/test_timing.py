@@ -125,9 +125,15 @@ def test_real_time_network_from_an_independent_publisher(tmp_path):
         ys.append(row)
         # The monitor wrote each step within one period of its window closing.
         assert r['stamp'] - timing.end(k) < PERIOD, (k - k0, r['stamp'] - timing.end(k))
-    # Windows without a measurement: each of sensor 2's 4th and 3's 7th steps, at least.
-    dropped = sum(y is None for row in ys for y in row)
-    assert dropped >= STEPS // 4 + STEPS // 7 - 2
+    # Windows without a measurement: each of sensor 2's 4th and 3's 7th steps, at least, and
+    # the sensors count them themselves.
+    empty = sum(y is None for row in ys for y in row)
+    assert empty >= STEPS // 4 + STEPS // 7 - 2
+    last = records[-1]['estimates']
+    for i in DROP:
+        missed = sum(1 for row in ys if row[i - 1] is None)
+        assert last[str(i)]['counters']['empty'] >= missed - 1   # the first may be before
+        assert last[str(i)]['counters']['foreign'] == 0
     assert records[-1]['estimates']['1']['counters']['superseded'] >= STEPS // 5 - 1
     # Sensor 4's NaN messages were dropped and counted, the good one of the window used.
     assert records[-1]['estimates']['4']['counters']['malformed'] >= STEPS // 6 - 1

@@ -59,7 +59,7 @@ def test_every_sensor_agrees_on_the_largest_ready_step():
         for own, own_ready in flags:
             a = StartAgreement([1, 2, 3])
             a.add(own, own_ready)
-            assert a.decide(own_ready) is None or len(a.missing()) == 0
+            assert a.decide(own_ready) is None and len(a.missing()) == 2
             for n in order:
                 sender, ready = flags[n]
                 a.add(sender, ready)

@@ -49,7 +49,9 @@ def _covariance(P, indices):
 
 def odometry(stamp, x, P, output):
     """
-    Return a sensor's estimate (x, P at `stamp`, float seconds) as a nav_msgs/msg/Odometry.
+    Return a sensor's estimate (x, P at `stamp`) as a nav_msgs/msg/Odometry.
+
+    `stamp` is float seconds or, exactly, a (sec, nanosec) pair (core.timing's end_stamp).
 
     pose.pose.position holds x[output.position[0..2]], twist.twist.linear
     x[output.velocity[0..2]]; the orientation is the identity quaternion. pose.covariance

@@ -57,8 +57,10 @@ class DriversNode(common.CmdfNode):
                                     'covariances (model.Q and every sensors[i].R)')
         self.steps = common.resolve_steps(cfg.steps, scenario)
         seed = scenario.seed if cfg.seed < 0 else cfg.seed
+        self.seed = seed
         self.rng = np.random.default_rng([seed, 1])     # not the plant's stream: the drops
         self.plant = Plant(scenario, np.random.default_rng(seed))
+        self.first = None
         self.inputs = [s.input for s in scenario.sensors]
         self.pubs = [self.create_publisher(message_class(inp.type), inp.topic,
                                            common.RELIABLE_ALL) for inp in self.inputs]
@@ -88,6 +90,7 @@ class DriversNode(common.CmdfNode):
         self._schedule()
 
     def _on_decided(self, start):
+        self.first = start.network
         if self.steps:
             self.last = start.network + self.steps - 1
 
@@ -105,6 +108,10 @@ class DriversNode(common.CmdfNode):
 
     def _publish_step(self):
         self.destroy_timer(self._timer)
+        if self.k == self.first:
+            # The truth starts where the filters do: x_0 ~ N(x0, P0) just before their first
+            # step, from the seed alone (so a run is reproducible whatever discovery took).
+            self.plant = Plant(self.scenario, np.random.default_rng(self.seed))
         x, ys = self.plant.step()
         for inp, pub, stamp, y in zip(self.inputs, self.pubs, self._stamps, ys):
             if self.rng.uniform() >= self.cfg.dropout:

@@ -140,8 +140,13 @@ class MonitorNode(common.CmdfNode):
         self.core.start(now)
 
     def _on_decided(self, start):
-        self.get_logger().info(f'the sensors started at step {start.network}')
-        self.core.begin(start.network)
+        if start.kind == 'join':
+            self.get_logger().warning(
+                f'the sensors started at step {start.network}; joining at step {start.first}: '
+                'the indices start from P0 there, not from the sensors\' state (not exact)')
+        else:
+            self.get_logger().info(f'the sensors start at step {start.network}')
+        self.core.begin(start.first, start.network)
 
     # Input ----------------------------------------------------------------------------------
 

@@ -7,9 +7,10 @@ core.cmdf.SensorFilter; the round buffering is protocol.consensus.ConsensusDrive
 decodes, drives and publishes. Each round is mixed inside the subscription callback that
 delivers its last missing pair, so no timer sits on the hot path.
 
-Topics (relative, so ``-r __ns:=/x`` moves a whole network): subscribes s<i>/measurement and
-s<j>/consensus of every in-neighbour j; publishes s<i>/consensus, s<i>/estimate and the
-latched ready flag on ``ready`` once every expected endpoint is matched.
+Topics (relative, so ``-r __ns:=/x`` moves a whole network): subscribes s<i>/measurement (with
+timing: the driver's ``input.topic`` instead, see nodes.timed) and s<j>/consensus of every
+in-neighbour j; publishes s<i>/consensus, s<i>/estimate (and s<i>/odometry with timing and
+``output``) and the latched ready flag on ``ready`` once every expected endpoint is matched.
 """
 
 from dataclasses import dataclass
@@ -183,7 +184,7 @@ class SensorNode(common.CmdfNode):
         # listens would be lost (its reader may match later than the neighbours' do).
         monitor = _estimate_readers(self.cfg.estimate_subscribers, self.timing) > 0
         self.start_flags = StartFlags(self, self.timing, scenario.N, i, self._on_decided,
-                                      monitor=monitor)
+                                      monitor=monitor, on_ready=self._on_ready)
         if scenario.output is not None:
             self.pub_odometry = self.create_publisher(
                 Odometry, common.sensor_topic(i, 'odometry'), common.RELIABLE_ALL)
@@ -195,6 +196,11 @@ class SensorNode(common.CmdfNode):
             return
         self.pub_ready.publish(codec.encode_ready(codec.ROLE_SENSOR, self.sensor_id))
         self._begin_steps()
+
+    def _on_ready(self, step):
+        # Neighbours that decide first may send round 0 of the first step before this one
+        # has decided: the driver must buffer from the earliest step the network can start.
+        self.driver.expect_from = step
 
     def _on_decided(self, start):
         self.get_logger().info(f'{start.kind} at step {start.first} (the network started at '
@@ -211,7 +217,7 @@ class SensorNode(common.CmdfNode):
             self.timed.stop()
             return
         if y is None:
-            self.driver.counters.inc('dropped')
+            self.driver.counters.inc('empty')
         self._stamps[k] = stamp
         self.driver.on_measurement(k, y)
         self._after_measurement()

@@ -39,8 +39,8 @@ class StartFlags:
     protocol.timing.Start.
     """
 
-    def __init__(self, node, timing, N, own, on_decided, monitor=False):
-        """Subscribe the flags; publish nothing yet."""
+    def __init__(self, node, timing, N, own, on_decided, monitor=False, on_ready=None):
+        """Subscribe the flags; publish nothing yet (`on_ready(step)`: once ready)."""
         self.node = node
         self.timing = timing
         self.own = own
@@ -48,6 +48,7 @@ class StartFlags:
         self.decided = None
         self.ready_step = None
         self._on_decided = on_decided
+        self._on_ready = on_ready
         self._N = N
         self.pub = None
         if own is not None:
@@ -57,12 +58,28 @@ class StartFlags:
                                  common.LATCHED_READER)
 
     def ready(self):
-        """Say this node is ready: its earliest step is START_MARGIN steps from now."""
-        self.ready_step = self.timing.step_of(ros_now(self.node)) + START_MARGIN
+        """
+        Say this node is ready: its earliest step is START_MARGIN steps from now.
+
+        Under use_sim_time the ROS clock reads 0 until the first /clock: it waits for that
+        (a step number from time 0 would start the network at step 2 and then run every
+        step up to the simulated time at once). Returns the ready step, or None while waiting.
+        """
+        now = ros_now(self.node)
+        if now <= 0.0:
+            self.node.get_logger().info('waiting for the clock (/clock, use_sim_time)',
+                                        throttle_duration_sec=5.0)
+            timer = self.node.create_timer(0.05, lambda: (self.node.destroy_timer(timer),
+                                                          self.ready()))
+            return None
+        self.ready_step = self.timing.step_of(now) + START_MARGIN
+        if self._on_ready is not None:
+            self._on_ready(self.ready_step)
         if self.own is not None:
             self.agreement.add(self.own, self.ready_step)
             self._publish(0)
         self._decide()
+        return self.ready_step
 
     def _publish(self, started):
         role = codec.ROLE_SENSOR if self.own else codec.ROLE_MONITOR
@@ -82,13 +99,15 @@ class StartFlags:
     def _decide(self):
         if self.decided is not None:
             return
-        if not self.own:
-            # The monitor and the drivers start where the sensors say they started.
+        if self.own is None:
+            # The simulated drivers start where the sensors say they started.
             started = self.agreement.network_start()
             start = None if started is None else Start('start', started, started)
         elif self.ready_step is None:
             return
         else:
+            # A sensor, or the monitor (own 0): the same rule, so a monitor restarted in a
+            # running network joins it at its own ready step instead of replaying it.
             start = self.agreement.decide(self.ready_step)
         if start is None:
             return
@@ -133,6 +152,18 @@ class TimedInput:
             self._bad(f'{self.topic}: measurement stamped {stamp:.6f} is not finite: {y}')
             return
         header = msg.header.stamp
+        if header.sec == 0 and header.nanosec == 0:
+            self._bad(f'{self.topic}: header.stamp is 0 (the driver does not stamp its '
+                      'messages; the step of a measurement is the window of its stamp)')
+            return
+        if stamp > ros_now(self.node) + self.timing.period:
+            # Not yet possible: the driver's clock is ahead (hosts not synchronised).
+            self.counters.inc('foreign')
+            self.node.get_logger().warning(
+                f'{self.topic}: measurement stamped {stamp - ros_now(self.node):.3f} s in the '
+                'future; is the driver\'s clock synchronised with this host\'s? dropped',
+                throttle_duration_sec=5.0)
+            return
         status = self.windows.add((header.sec, header.nanosec), y)
         if status in ('superseded', 'late'):
             self.counters.inc(status)
@@ -148,6 +179,15 @@ class TimedInput:
         self.windows.skip_to(first)
         self._next = first
         self._schedule()
+        # A typo in the topic or the type looks like a silent driver: say so once.
+        self._check = self.node.create_timer(5.0, self._check_publisher)
+
+    def _check_publisher(self):
+        self.node.destroy_timer(self._check)
+        if self.sub.get_publisher_count() == 0:
+            self.node.get_logger().warning(
+                f'nothing publishes {self.topic} (the input of this sensor): every step runs '
+                'without a measurement; check input.topic and input.type in the scenario')
 
     def _schedule(self):
         due = self.timing.end(self._next) + self.delay

@@ -111,6 +111,7 @@ class ConsensusDriver:
         self.joining = None       # first measurement step of a rejoin not yet initialised
         self.rejoined = None      # (source id or 0, step s) of the rejoin, once done
         self.used = (None, None, None)    # y, innovation, its covariance of the last step
+        self.expect_from = 0      # timing: the earliest step the network can start at
 
     @property
     def collecting(self):
@@ -121,6 +122,10 @@ class ConsensusDriver:
             # Rejoining at measurement step k0: it continues at some step >= k0, so the
             # neighbours' traffic from k0 on is buffered (not 'foreign' far beyond step 1).
             return (self.joining, 0)
+        if self.finished == 0 and self.expect_from:
+            # A time-triggered network starts at some step >= this one: a neighbour that
+            # decided first may already send it, and it must be buffered, not dropped.
+            return (self.expect_from, 0)
         return (self.finished + 1, 0)
 
     def buffered(self):

@@ -72,18 +72,28 @@ class MonitorCore:
         # truth=False: real sensors, no plant; a step is complete with the estimates alone.
         self.assembler = StepAssembler(self.ids, left_out=Estimate.went_without, truth=truth)
         self.last = self.steps
+        # Timing: nothing is handed out before the sensors' first step is known (`begin`);
+        # estimates that come before are kept.
+        self._begun = bool(truth)
+        self._first_row = True
         self.stats = ErrorStats(self.N, self.n)
         self.k = 0
         self.finished = False
 
-    def begin(self, step):
-        """Start at `step` from P0 (a time-triggered network's first step); run `steps` steps."""
+    def begin(self, step, network=None):
+        """
+        Start at `step` from P0 (timing: the network's first step, or a later one to join).
+
+        `network` is the step the network started at (default `step`): the `steps` count from
+        there, so a monitor that joins a running network still ends with the sensors.
+        """
         self.assembler.begin(step)
+        self._begun = True
         self.history = {step - 1: self.state}
         for s in self.sensors.values():
             s.indexed = step - 1
         if self.steps:
-            self.last = step + self.steps - 1
+            self.last = (step if network is None else network) + self.steps - 1
 
     def start(self, now):
         """Count silence from `now`, when the start barrier opened."""
@@ -136,7 +146,7 @@ class MonitorCore:
         """Return the steps ready at `now`, in order, up to the last step."""
         timeout = self.silence_timeout if self.silence_timeout > 0 else timeout
         out = []
-        if self.finished:
+        if self.finished or not self._begun:
             return out
         for k, truth, ests in self.assembler.pop_ready(now, timeout, self.grace):
             out.append(self._step(k, truth, ests, now))
@@ -315,7 +325,8 @@ class MonitorCore:
             health = {i: s.health for i, s in self.sensors.items() if s.health}
             mats = {key: new.get(key) for key in INDEX_KEYS}
             row = record.step_row(k, self._wall(), truth, ests, mats, stats, health, caught)
-            if k == 1:
+            if self._first_row:
+                self._first_row = False
                 row['run'] = {'scenario': self.source, 'name': self.scenario.name,
                               'N': self.N, 'n': self.n, 'L': self.L, 'steps': self.steps}
         return StepResult(k, sigma, sigma_f, sigma_t, stats, present, row, worse)

@@ -2,7 +2,7 @@
 Time-triggered steps: which measurement a sensor uses, and at which step the network starts.
 
 With ``timing: {period: T, epoch: t0}`` step k is the window of header stamps
-(t0 + (k-1)T, t0 + kT] (core.scenario.Timing). A sensor starts step k once that window has
+(t0 + (k-1)T, t0 + kT] (core.timing.Timing). A sensor starts step k once that window has
 closed plus an allowance for transport delay, with the latest measurement stamped in the
 window (`MeasurementWindows`); nothing waits for a measurement that does not come.
 
@@ -40,7 +40,7 @@ class MeasurementWindows:
     """
 
     def __init__(self, timing, horizon=1000):
-        """Use the step windows of `timing` (core.scenario.Timing)."""
+        """Use the step windows of `timing` (core.timing.Timing)."""
         self.timing = timing
         self.horizon = int(horizon)
         self.started = 0            # the last step handed out

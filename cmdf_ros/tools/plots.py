@@ -149,6 +149,9 @@ def plot_record(records, path, title):
              ('sigma_t', r'Tr $\Sigma^t$', 'tab:green'))
     for ax, key in zip(axes.flat, ids):
         for name, text, colour in names:
+            # Without the actual covariances Sigma and Sigma^t are null: not drawn.
+            if any(r['indices'][key].get(name) is None for r in records):
+                continue
             ax.plot(ks, [np.trace(np.array(r['indices'][key][name])) for r in records],
                     color=colour, label=text)
         mse = [r['stats'].get(key, {}).get('mse') for r in records]

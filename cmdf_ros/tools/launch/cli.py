@@ -207,13 +207,15 @@ def _print_report(args, checked, result, records):
     rate = report.steps_per_s(records)
     if args.plot:
         try:
-            plots.plot_record(records, args.plot, f'{scenario.name}: L={scenario.L}, k=1..{k}')
+            span = f"k={records[0]['k']}..{k}"
+            plots.plot_record(records, args.plot, f'{scenario.name}: L={scenario.L}, {span}')
         except (OSError, ValueError) as exc:
             raise CliError(f'--plot: cannot write {args.plot}: {one_line(exc)}',
                            EXIT_FAILED) from None
     if args.json:
         print(json.dumps({'scenario': scenario.name, 'source': os.path.abspath(args.scenario),
-                          'L': scenario.L, 'steps': k, 'domain_id': result.domain,
+                          'L': scenario.L, 'steps': len(records), 'last_step': k,
+                          'domain_id': result.domain,
                           'steps_per_s': rate, 'status': result.status, 'record': args.record,
                           'plot': args.plot, 'sensors': rows}))
     else:
