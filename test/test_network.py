@@ -200,8 +200,9 @@ def test_installed_layout_resolves_like_ros2_run(tmp_path):
                                          '-p', 'sensor_id:=1'], 'duplicate key'),
     ('cmdf_ros.nodes.sensor', 'sensor', ['-p', 'scenario:={case5}', '-p', 'sensor_id:=9'],
      'sensor_id: must be in 1..5'),
+    # An integer for a float parameter is fine now (5 is 5.0); a string is not.
     ('cmdf_ros.nodes.sensor', 'sensor', ['-p', 'scenario:={case5}', '-p', 'sensor_id:=1',
-                                         '-p', 'round_deadline:=5'], 'round_deadline'),
+                                         '-p', 'round_deadline:=soon'], 'round_deadline'),
     ('cmdf_ros.nodes.plant', 'plant', ['-p', 'scenario:={case5}', '-p', 'mode:=fast'],
      'mode: must be one of'),
     ('cmdf_ros.nodes.monitor', 'monitor', [], 'scenario: required'),
@@ -228,7 +229,8 @@ def test_nodes_reject_bad_input_with_one_line(tmp_path, module, prog, args, expe
     (['{case5}', '--kill', '9@10'], '--kill: sensor 9'),
     (['{case5}', '--kill', '3@10:5'], '--kill: round 5 is not in 0..4'),
     (['{case5}', '--kill', '3@10:1', '--kill', '3@20'], '--kill: sensor 3@10:1 must be'),
-    (['{case5}', '--restart-after', '1'], '--restart-after: needs --kill'),
+    (['{case5}', '--restart-after', '1', '--sensors-per-process', '2'],
+     '--restart-after: needs one process per sensor'),
 ])
 def test_launcher_validates_before_starting(tmp_path, args, expect):
     """cmdf-launch refuses bad input with one line before any child starts."""
@@ -244,8 +246,8 @@ def test_launcher_validates_before_starting(tmp_path, args, expect):
 def test_launcher_reports_a_failing_child(tmp_path):
     """A child that fails makes cmdf-launch stop the rest, name it and exit 1."""
     params = tmp_path / 'bad.yaml'
-    # Valid for the launcher, rejected by the monitor (an integer where a double is declared).
-    params.write_text('monitor:\n  ros__parameters:\n    sigma_f_rtol: 1\n')
+    # Valid for the launcher, rejected by the monitor (a tolerance must be >= 0).
+    params.write_text('monitor:\n  ros__parameters:\n    sigma_f_rtol: -1.0\n')
     with netutil.domain() as dom:
         argv = netutil.launch_argv('example1', 5, tmp_path / 'r.jsonl', dom, timeout=60,
                                    extra=['--params-file', str(params)])

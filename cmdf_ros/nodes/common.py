@@ -34,6 +34,7 @@ from ..core.errors import one_line
 from ..core.errors import ScenarioError
 from ..core.scenario import load_scenario
 from ..protocol.startup import EndpointBarrier
+from ..protocol.startup import start_wait
 
 
 def _reliable(history, depth, durability):
@@ -164,32 +165,6 @@ def resolve_steps(steps, scenario):
 def resolve_L(rounds, scenario):
     """Return the consensus rounds: -1 means the scenario's `consensus_rounds`."""
     return scenario.L if rounds < 0 else int(rounds)
-
-
-@dataclass
-class StartWait:
-    """Progress of a start barrier: when it began and when it was last reported."""
-
-    began: float
-    reported: float
-    timeout: float
-
-    def overdue(self, now):
-        """Tell whether the barrier waited longer than the timeout (0 = never)."""
-        return self.timeout > 0 and now - self.began > self.timeout
-
-    def report_due(self, now, every=5.0):
-        """Tell (once per `every` seconds) whether the wait should be logged."""
-        if now - self.reported >= every:
-            self.reported = now
-            return True
-        return False
-
-
-def start_wait(timeout):
-    """Return a `StartWait` beginning now."""
-    now = time.monotonic()
-    return StartWait(began=now, reported=now, timeout=float(timeout))
 
 
 class CmdfNode(Node):

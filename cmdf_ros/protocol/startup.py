@@ -1,5 +1,8 @@
 """The start barrier: matched DDS endpoints and latched ready flags (no rclpy)."""
 
+from dataclasses import dataclass
+import time
+
 
 class EndpointBarrier:
     """
@@ -57,3 +60,29 @@ class ReadyFlags:
         """Return the names of the flags still missing, e.g. ['monitor', 'sensor 3']."""
         return sorted(role if role == 'monitor' else f'{role} {i}'
                       for role, i in self._expected - self._seen)
+
+
+@dataclass
+class StartWait:
+    """Progress of a start barrier: when it began and when it was last reported."""
+
+    began: float
+    reported: float
+    timeout: float
+
+    def overdue(self, now):
+        """Tell whether the barrier waited longer than the timeout (0 = never)."""
+        return self.timeout > 0 and now - self.began > self.timeout
+
+    def report_due(self, now, every=5.0):
+        """Tell (once per `every` seconds) whether the wait should be logged."""
+        if now - self.reported >= every:
+            self.reported = now
+            return True
+        return False
+
+
+def start_wait(timeout):
+    """Return a `StartWait` beginning now."""
+    now = time.monotonic()
+    return StartWait(began=now, reported=now, timeout=float(timeout))

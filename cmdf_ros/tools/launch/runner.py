@@ -83,7 +83,8 @@ def run(args, checked, stream=None):
     faults = Faults(args.kill, args.restart_after, run_dir, report_fault)
     try:
         for name, argv in node_commands(args, scenario, record_path):
-            nice = MONITOR_NICE if name == 'monitor' else 0
+            # Niced for throughput in plant mode; with timing it must keep up with the clock.
+            nice = MONITOR_NICE if name == 'monitor' and scenario.timing is None else 0
             children.append(Child(name, faults.argv(name, argv), env, run_dir, nice))
         faults.attach(children)
         while True:
