@@ -92,12 +92,14 @@ def test_real_time_network_from_an_independent_publisher(tmp_path):
     """60 steps, no stall; y as published; estimates as the core recomputes; Odometry too."""
     path, scenario = _scenario(tmp_path)
     topics = [s.input.topic for s in scenario.sensors]
+    params = tmp_path / 'reliable.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    input_reliable: true\n')
     rc, err, records, log = _run(
         tmp_path, path, topics, STEPS,
         ['--jitter', '0.02', '--drop', ','.join(f'{i}:{m}' for i, m in DROP.items()),
          '--early', ','.join(f'{i}:{m}' for i, m in EARLY.items()),
          '--nan', ','.join(f'{i}:{m}' for i, m in NAN.items()),
-         '--odometry', 's1/odometry,s4/odometry'])
+         '--odometry', 's1/odometry,s4/odometry'], ['--params-file', str(params)])
     assert rc == 0, err
     ks = [r['k'] for r in records]
     k0 = ks[0]
@@ -105,6 +107,7 @@ def test_real_time_network_from_an_independent_publisher(tmp_path):
     meas, odo = _log(log)
     timing = scenario.timing
     ys = []
+    late = []
     for r in records:
         k = r['k']
         assert r['truth'] is None
@@ -118,13 +121,22 @@ def test_real_time_network_from_an_independent_publisher(tmp_path):
                 assert est['y'] is None and est['y_stamp'] is None, (k, i)
                 row.append(None)
                 continue
-            assert est['y'] == sent['y'], (k, i, est['y'], sent['y'])
+            if est['y'] is None:
+                # Missing only when no reader had matched yet (nobody waits for a driver, so
+                # discovery may end after the start), or late for its step on a starved
+                # machine, which the sensor then counted.
+                assert not sent['matched'] or est['counters']['late'] > 0, (k - k0, i)
+                late.append((k - k0, i))
+                row.append(None)
+                continue
+            assert est['y'] == sent['y'], (k - k0, i, est['y'], sent['y'])
             assert abs(est['y_stamp'] - (sent['sec'] + sent['nanosec'] * 1e-9)) < 1e-6
             assert timing.step_of(est['y_stamp']) == k
             row.append(np.array(sent['y']))
         ys.append(row)
         # The monitor wrote each step within one period of its window closing.
         assert r['stamp'] - timing.end(k) < PERIOD, (k - k0, r['stamp'] - timing.end(k))
+    assert len(late) <= 2 * scenario.N, f'measurements not used: {late}'
     # Windows without a measurement: each of sensor 2's 4th and 3's 7th steps, at least, and
     # the sensors count them themselves.
     empty = sum(y is None for row in ys for y in row)

@@ -33,6 +33,7 @@ def test_skipping_to_the_first_step_forgets_what_came_before():
     w.add((1000, 150_000_000), 'old')
     w.add((1000, 450_000_000), 'new')
     w.skip_to(5)
+    assert w.add((1000, 350_000_000), 'before the start') == 'stale'
     assert w.take(2) is None and w.take(5).y == 'new'
 
 

@@ -10,9 +10,11 @@ Every window (epoch + (k-1) period, epoch + k period] it publishes one
 geometry_msgs/PointStamped per topic, stamped near the middle of the window (moved by up to
 --jitter seconds, never out of it) and sent at that time; `--drop I:M` leaves out topic I (1-based)
 when k % M == 0; `--early I:M` sends topic I an extra, earlier measurement in the window when
-k % M == 0 (the later one must be the one used). Each published measurement is a line of --log:
-{"topic", "k", "sec", "nanosec", "y"}; each nav_msgs/Odometry received on an --odometry topic is
-a line {"odometry", "sec", "nanosec", "position", "velocity", "pose_cov", "twist_cov"}.
+k % M == 0 (the later one must be the one used); `--nan I:M` sends topic I a later one with
+NaN in it when k % M == 0 (it must be dropped). Each published measurement is a line of --log:
+{"topic", "k", "sec", "nanosec", "y", "matched"} (matched: a reader was there); each
+nav_msgs/Odometry received on an --odometry topic is a line {"odometry", "sec", "nanosec",
+"position", "velocity", "pose_cov", "twist_cov"}.
 With --clock it also publishes /clock (rosgraph_msgs/Clock, every 5 ms): simulated time
 OFFSET + the wall time since it started, and stamps and windows follow that clock (for nodes
 with use_sim_time). Runs until SIGINT/SIGTERM.
@@ -112,9 +114,12 @@ def main():
             pubs[i - 1].publish(msg)
             return
         msg.point.x, msg.point.y = y
+        # A reader that has not matched yet (discovery) never gets this sample: say so.
+        matched = pubs[i - 1].get_subscription_count() > 0
         pubs[i - 1].publish(msg)
         log.write(json.dumps({'topic': topics[i - 1], 'k': k, 'sec': msg.header.stamp.sec,
-                              'nanosec': msg.header.stamp.nanosec, 'y': y}) + '\n')
+                              'nanosec': msg.header.stamp.nanosec, 'y': y,
+                              'matched': matched}) + '\n')
 
     def step_stamps(k):
         half = 0.5 * T * 0.999

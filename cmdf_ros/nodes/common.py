@@ -52,8 +52,10 @@ LATCHED = _reliable(HistoryPolicy.KEEP_LAST, 1, DurabilityPolicy.TRANSIENT_LOCAL
 # A reader of latched topics with many writers (every sensor publishes a ready flag).
 LATCHED_READER = _reliable(HistoryPolicy.KEEP_ALL, 1, DurabilityPolicy.TRANSIENT_LOCAL)
 
-# /diagnostics as every diagnostics tool expects it (the rclpy default profile).
+# /diagnostics as every diagnostics tool expects it (the rclpy default profile); also the
+# reader of a reliable driver (`input_reliable`).
 DIAGNOSTICS_QOS = _reliable(HistoryPolicy.KEEP_LAST, 10, DurabilityPolicy.VOLATILE)
+DRIVER_RELIABLE = DIAGNOSTICS_QOS
 
 TRUTH_TOPIC = 'truth'
 READY_TOPIC = 'ready'

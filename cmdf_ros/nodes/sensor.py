@@ -56,6 +56,9 @@ class SensorParams(common.NodeParams):
         0.005, 'Timing mode: seconds after a step window closes before the step starts (the '
                'allowance for the driver\'s transport delay); measurements arriving later are '
                'counted late.', common.at_least(0.0))
+    input_reliable: bool = param(
+        False, 'Timing mode: read the driver topic reliably (nothing lost; matches only a '
+               'reliable driver) instead of best effort (matches any driver).')
     kill_at: str = param(
         '', "Fault injection (cmdf-launch --kill I@K:R): 'K:R' makes this sensor SIGKILL "
             "itself right after its round-R pair of step K was acknowledged, mid-step; "
@@ -179,7 +182,8 @@ class SensorNode(common.CmdfNode):
             raise common.ParamError('scenario', f'sensors[{i}].input: required when the '
                                     'scenario has timing (the driver topic of this sensor)')
         self.timed = TimedInput(self, inp, self.timing, self.cfg.transport_delay,
-                                self.driver.counters, self._on_timed_step)
+                                self.driver.counters, self._on_timed_step,
+                                reliable=self.cfg.input_reliable)
         # Wait for the monitor's flag too when it is expected: estimates sent before it
         # listens would be lost (its reader may match later than the neighbours' do).
         monitor = _estimate_readers(self.cfg.estimate_subscribers, self.timing) > 0

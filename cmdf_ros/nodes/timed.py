@@ -126,8 +126,13 @@ class TimedInput:
     ``counters`` (the driver's) counts 'superseded', 'late' and 'malformed' input.
     """
 
-    def __init__(self, node, inp, timing, delay, counters, on_step):
-        """Subscribe the driver topic with the sensor-data QoS (it matches any publisher)."""
+    def __init__(self, node, inp, timing, delay, counters, on_step, reliable=False):
+        """
+        Subscribe the driver topic with the sensor-data QoS, or a reliable one.
+
+        Best effort (the default) matches any driver; `reliable` loses nothing under load,
+        but matches only reliable drivers.
+        """
         self.node = node
         self.timing = timing
         self.delay = float(delay)
@@ -138,9 +143,10 @@ class TimedInput:
         self._next = None
         self._timer = None
         self.topic = inp.topic
-        # Best effort: a reliable reader would not match a best-effort driver at all.
+        # Best effort by default: a reliable reader would not match a best-effort driver.
+        qos = common.DRIVER_RELIABLE if reliable else qos_profile_sensor_data
         self.sub = node.create_subscription(message_class(inp.type), inp.topic,
-                                            self._on_message, qos_profile_sensor_data)
+                                            self._on_message, qos)
 
     def _on_message(self, msg):
         try:
@@ -165,7 +171,7 @@ class TimedInput:
                 throttle_duration_sec=5.0)
             return
         status = self.windows.add((header.sec, header.nanosec), y)
-        if status in ('superseded', 'late'):
+        if status in ('superseded', 'late', 'stale'):
             self.counters.inc(status)
         elif status == 'early':
             self.counters.inc('foreign')

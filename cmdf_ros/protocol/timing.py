@@ -33,9 +33,10 @@ class MeasurementWindows:
     Per step, the latest measurement stamped in its window; counts what is not used.
 
     `add` returns what happened to a measurement: 'ok' (kept), 'superseded' (a later one of
-    the same window replaced it, or it is older than the one kept), 'late' (its step has
-    started already) or 'early' (more than `horizon` steps ahead of the running one: a stamp
-    the clock cannot have produced yet, dropped). `take(k)` hands out step k's measurement (or
+    the same window replaced it, or it is older than the one kept), 'stale' (of a window
+    before the run's first step), 'late' (its step has started already) or 'early' (more
+    than `horizon` steps ahead of the running one: a stamp the clock cannot have produced
+    yet, dropped). `take(k)` hands out step k's measurement (or
     None) and forgets every window up to k.
     """
 
@@ -44,6 +45,7 @@ class MeasurementWindows:
         self.timing = timing
         self.horizon = int(horizon)
         self.started = 0            # the last step handed out
+        self.first = 0              # the first step of the run (skip_to)
         self._kept = {}             # step -> Measured
 
     def add(self, stamp, y):
@@ -55,6 +57,8 @@ class MeasurementWindows:
         """
         exact = exact_seconds(stamp)
         k = self.timing.step_of(exact)
+        if k < self.first:
+            return 'stale'
         if k <= self.started:
             return 'late'
         if self.started and k > self.started + self.horizon:
@@ -77,6 +81,7 @@ class MeasurementWindows:
     def skip_to(self, k):
         """Forget everything before step k (the network starts or rejoins there)."""
         self.started = max(self.started, k - 1)
+        self.first = k
         for t in [t for t in self._kept if t < k]:
             del self._kept[t]
 
