@@ -1,11 +1,19 @@
 """
-Benchmark of the index recursions: core.indices.index_step against a per-sensor Python loop.
+Benchmark of the index recursions: before and after, and against a per-sensor Python loop.
 
 One step advances Sigma, Sigma^f and Sigma^t (priors and posteriors, plus R^ts and the
-Sigma~^t of Proposition 1) of every sensor. core.indices.index_step does it with batched
-numpy calls over the sensor axis; the reference below does the same arithmetic sensor by
-sensor with one numpy call per (n, n) operation, as a straightforward implementation would.
-Both are checked to agree before anything is timed.
+Sigma~^t of Proposition 1) of every sensor. Timed, in steps/s (one step = all sensors):
+
+- after: core.indices.index_recursion (the recursion; R^ts and Sigma~^t for all steps at
+  once, included in the time), and core.indices.index_step called once per step (what the
+  monitor does);
+- before: the previous batched index_step (`before_step` below, kept verbatim: einsum
+  priors, four batched inverses per step), stepped the same way;
+- the per-sensor loop: the same arithmetic sensor by sensor, one numpy call per (n, n)
+  operation, as a straightforward implementation would.
+
+All are checked to agree (to 1e-9 relative) before anything is timed. On a shared machine
+the best of several runs is the figure least disturbed by other load.
 
 Random scenarios: n = 4, a random connected graph (a random tree plus extra links), Metropolis
 weights, random positive definite Q, Q^u, P0, R_i, R^u_i, and 1 or 2 measurements per sensor.
@@ -15,10 +23,10 @@ Run from the repository root (no network is used)::
 """
 
 import argparse
-import statistics
 import time
 
-from cmdf_ros.core.indices import index_step, phi_terms
+from cmdf_ros.core.indices import index_recursion, index_step, phi_terms
+from cmdf_ros.core.linalg import sym
 from cmdf_ros.core.scenario import parse_scenario
 import numpy as np
 
@@ -99,6 +107,32 @@ def loop_step(scenario, terms, sigma, sigma_f, sigma_t):
     return out
 
 
+def _inv(A):
+    return sym(np.linalg.inv(A))
+
+
+def _prior(F, P, Q):
+    return sym(np.einsum('ab,ibc,dc->iad', F, P, F) + Q)
+
+
+def before_step(scenario, terms, sigma, sigma_f, sigma_t):
+    """Do what index_step did before this change (batched over sensors, four inverses)."""
+    F = scenario.F
+    sfp = _prior(F, sigma_f, scenario.Q_nominal)
+    sf_post = _inv(_inv(sfp) + terms.phi_f)
+    G = sf_post @ np.linalg.inv(sfp)
+    sp = _prior(F, sigma, scenario.Q)
+    stp = _prior(F, sigma_t, scenario.Q)
+    s_post = _inv(_inv(sp) + terms.phi)
+    propagated = G @ stp @ np.swapaxes(G, -1, -2)
+    st_post = sym(propagated + sf_post @ terms.phi_t @ sf_post)
+    r_ts = sym(sf_post @ terms.phi_ts @ sf_post)
+    st_tilde = sym(propagated + sf_post @ terms.phi_tilde @ sf_post)
+    return {'sigma_prior': sp, 'sigma': s_post, 'sigma_f_prior': sfp, 'sigma_f': sf_post,
+            'sigma_t_prior': stp, 'sigma_t': st_post, 'gain_factor': G, 'r_ts': r_ts,
+            'sigma_t_tilde': st_tilde}
+
+
 def run(step, scenario, terms, steps):
     """Run `steps` steps of `step` from P0; return the last result."""
     N, n = scenario.N, scenario.n
@@ -112,27 +146,46 @@ def run(step, scenario, terms, steps):
 
 
 def check_agree(scenario, terms, steps=20):
-    """Assert that both implementations give the same numbers after `steps` steps."""
-    fast = run(index_step, scenario, terms, steps)
+    """Assert that every implementation gives the same numbers after `steps` steps."""
     slow = run(loop_step, scenario, terms, steps)
+    rec = index_recursion(scenario, steps)
+    for step in (index_step, before_step):
+        fast = run(step, scenario, terms, steps)
+        for key in slow:
+            np.testing.assert_allclose(fast[key], slow[key], rtol=1e-9, atol=1e-12, err_msg=key)
     for key in slow:
-        np.testing.assert_allclose(fast[key], slow[key], rtol=1e-9, atol=1e-12, err_msg=key)
+        if key != 'gain_factor':
+            np.testing.assert_allclose(getattr(rec, key)[-1], slow[key], rtol=1e-9,
+                                       atol=1e-12, err_msg=key)
+
+
+def recursion_rate(scenario, steps, repeats, extras):
+    """Return the best steps/s of index_recursion (with R^ts and Sigma~^t if `extras`)."""
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        rec = index_recursion(scenario, steps)
+        if extras:
+            rec.r_ts, rec.sigma_t_tilde
+        rates.append(steps / (time.perf_counter() - t0))
+    return max(rates)
 
 
 def steps_per_second(step, scenario, terms, steps, repeats):
-    """Return the median over `repeats` runs of the steps per second of `step`."""
+    """Return the best over `repeats` runs of the steps per second of `step`."""
     rates = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         run(step, scenario, terms, steps)
         rates.append(steps / (time.perf_counter() - t0))
-    return statistics.median(rates)
+    return max(rates)
 
 
 def main(argv=None):
     """Check, time and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].strip())
-    parser.add_argument('--repeats', type=int, default=7, help='timed runs per case (median)')
+    parser.add_argument('--repeats', type=int, default=7,
+                        help='timed runs per case (the best counts)')
     parser.add_argument('--seed', type=int, default=1, help='seed of the random scenarios')
     args = parser.parse_args(argv)
     rows = []
@@ -140,17 +193,24 @@ def main(argv=None):
         scenario = random_scenario(N, seed=args.seed + N)
         terms = phi_terms(scenario)
         check_agree(scenario, terms)
-        # About 0.2 s per timed run for the slower implementation on this kind of machine.
+        # About 0.2 s per timed run for the slower implementations on this kind of machine.
         steps = max(10, 20000 // N)
-        fast = steps_per_second(index_step, scenario, terms, steps, args.repeats)
+        rec = recursion_rate(scenario, steps, args.repeats, False)
+        full = recursion_rate(scenario, steps, args.repeats, True)
+        step = steps_per_second(index_step, scenario, terms, steps, args.repeats)
+        before = steps_per_second(before_step, scenario, terms, steps, args.repeats)
         slow = steps_per_second(loop_step, scenario, terms, max(5, steps // 10), args.repeats)
-        rows.append((N, scenario.n, len(scenario.edges), fast, slow, fast / slow))
-    print(f'index recursions (Sigma, Sigma^f, Sigma^t, priors and posteriors), one step = all '
-          f'sensors; median of {args.repeats} runs; results agree (allclose) before timing')
-    print(f'{"N":>4}  {"n":>2}  {"edges":>5}  {"index_step steps/s":>18}  '
-          f'{"per-sensor loop steps/s":>23}  {"speed-up":>8}')
-    for N, n, edges, fast, slow, ratio in rows:
-        print(f'{N:>4}  {n:>2}  {edges:>5}  {fast:>18.1f}  {slow:>23.1f}  {ratio:>7.1f}x')
+        rows.append((N, scenario.n, len(scenario.edges), before, rec, full, step, slow))
+    print(f'index recursions (Sigma, Sigma^f, Sigma^t, priors and posteriors; R^ts, Sigma~^t '
+          f'where said), steps/s, one step = all sensors; best of {args.repeats} runs')
+    print(f'{"N":>4}  {"n":>2}  {"edges":>5}  {"before":>8}  {"after":>8}  '
+          f'{"+R^ts,St~":>9}  {"index_step":>10}  {"per-sensor loop":>15}  {"after/before":>12}')
+    for N, n, edges, before, rec, full, step, slow in rows:
+        print(f'{N:>4}  {n:>2}  {edges:>5}  {before:>8.0f}  {rec:>8.0f}  {full:>9.0f}  '
+              f'{step:>10.0f}  {slow:>15.0f}  {rec / before:>11.1f}x')
+    print('before: the previous batched index_step (all quantities every step); after: '
+          'core.indices.index_recursion (R^ts, Sigma~^t on first use: +R^ts,St~ includes them); '
+          'index_step: one call per step, as the monitor does')
 
 
 if __name__ == '__main__':

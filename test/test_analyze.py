@@ -584,3 +584,153 @@ def test_steady_without_actual_covariances_gives_sigma_f(capsys, tmp_path):
     assert 'nominal steady state at L=3' in out
     assert out.strip().endswith('need the actual covariances (not given: model.Q and '
                                 'sensors[1..4].R)')
+
+
+# quantitative relations, selections, the fast JSON ----------------------------------------------
+
+def _eig_range(A, B):
+    """Return (trace, min eig, max eig) of B - A, computed here."""
+    D = np.asarray(B) - np.asarray(A)
+    ev = np.linalg.eigvalsh(0.5 * (D + D.T))
+    return np.trace(D), ev[0], ev[-1]
+
+
+def _check_differences(entry):
+    """Check an entry's differences against its own matrices (incomparable iff signs mix)."""
+    pairs = (('sigma', 'sigma_f', 'sigma_f_minus_sigma'),
+             ('sigma', 'sigma_t', 'sigma_t_minus_sigma'),
+             ('sigma_f', 'sigma_t', 'sigma_t_minus_sigma_f'))
+    for a, b, key in pairs:
+        d = entry['differences'][key]
+        tr, lo, hi = _eig_range(entry[a], entry[b])
+        scale = max(np.abs(np.linalg.eigvalsh(entry[a])).max(),
+                    np.abs(np.linalg.eigvalsh(entry[b])).max())
+        assert d['trace'] == pytest.approx(tr, abs=1e-12 * scale)
+        assert d['eig_min'] == pytest.approx(lo, abs=1e-12 * scale)
+        assert d['eig_max'] == pytest.approx(hi, abs=1e-12 * scale)
+        mixed = lo < -1e-9 * scale and hi > 1e-9 * scale
+        assert d['comparable'] is (not mixed)
+        assert ('incomparable' in entry['relation']) == any(
+            not v['comparable'] for v in entry['differences'].values())
+
+
+def test_indices_selection_and_quantitative_keys(capsys):
+    """--sensor, --every, --last pick entries of the full run; traces and differences hold."""
+    full = run_json(capsys, 'indices', CV2D, '--steps', '12')
+    doc = run_json(capsys, 'indices', CV2D, '--steps', '12', '--sensor', '2,4-5', '--every', '3',
+                   '--last', '2')
+    assert [s['k'] for s in doc['steps']] == [9, 12]
+    assert doc['sensors'] == [2, 4, 5] and doc['steps_run'] == 12
+    for step in doc['steps']:
+        assert [e['id'] for e in step['sensors']] == [2, 4, 5]
+        for e in step['sensors']:
+            ref = full['steps'][step['k'] - 1]['sensors'][e['id'] - 1]
+            assert e == ref
+            for name in ('sigma', 'sigma_f', 'sigma_t', 'sigma_prior', 'r_ts'):
+                assert e['trace'][name] == pytest.approx(np.trace(e[name]), rel=1e-12)
+            _check_differences(e)
+            low = np.linalg.eigvalsh(e['phi_ts']).min()
+            assert e['phi_ts_eig_min'] == pytest.approx(low, abs=1e-12)
+            assert e['phi_ts_psd'] is bool(low >= -1e-9 * np.abs(np.linalg.eigvalsh(
+                e['phi_ts'])).max())
+    assert any('incomparable' in e['relation'] for s in full['steps'] for e in s['sensors'])
+
+
+def test_indices_fast_json_is_the_document(capsys):
+    """The --json writer gives exactly the document run_indices builds (json.dumps of it)."""
+    from cmdf_ros.core.scenario import load_scenario
+    from cmdf_ros.protocol.record import plain
+
+    for path, extra in ((CV2D, ['--steps', '40']), (EXAMPLE1, ['--steps', '25', '--every', '4'])):
+        doc = run_json(capsys, 'indices', path, *extra)
+        sc = load_scenario(path)
+        steps = int(extra[1])
+        every = int(extra[3]) if len(extra) > 2 else 1
+        built = analyze.run_indices(sc, steps, every=every)
+        assert doc == json.loads(json.dumps(plain(built)))
+
+
+def test_indices_text_names_incomparable_pairs(capsys):
+    """The table says Tr(St - S) and lists how far each incomparable pair goes."""
+    assert analyze.main(['indices', CV2D, '--steps', '3', '--sensor', '1']) == 0
+    out = capsys.readouterr().out
+    assert 'Tr(St - S)' in out and 'Phi^ts >= 0' in out
+    assert 'incomparable pairs' in out and 'Sigma^f - Sigma: eig in [' in out
+
+
+def test_steady_reports_width_gap_and_differences(capsys):
+    """bound_width, trace_gap (within +-rho) and the differences, from the matrices in the JSON."""
+    for path in (CV2D, EXAMPLE1, CASE1):
+        doc = run_json(capsys, 'steady', path)
+        for s in doc['sensors']:
+            lo, hi = s['trace_bound']
+            assert s['bound_width'] == pytest.approx(hi - lo, rel=1e-12)
+            gap = np.trace(s['sigma_t_prior']) - np.trace(s['sigma_f_prior'])
+            assert s['trace_gap'] == pytest.approx(gap, rel=1e-9, abs=1e-12)
+            assert abs(s['trace_gap']) <= s['rho'] * (1 + 1e-9)
+            _check_differences(s)
+            tr, lo_p, hi_p = _eig_range(s['sigma_prior'], s['sigma_t_prior'])
+            assert s['differences_prior']['sigma_t_minus_sigma']['eig_min'] == pytest.approx(
+                lo_p, abs=1e-12 * max(1.0, hi_p))
+    hand = hand_example1(2)
+    doc = run_json(capsys, 'steady', EXAMPLE1)
+    assert [s['phi_ts_psd'] for s in doc['sensors']] == [bool(v >= 0) for v in hand['phi_ts']]
+    assert analyze.main(['steady', CV2D]) == 0
+    out = capsys.readouterr().out
+    assert 'width' in out and 'gap St-Sf' in out and 'incomparable pairs' in out
+
+
+def test_sweep_reports_where_phi_ts_is_negative(capsys):
+    """Case 1, sensor 1: the L with Phi^ts < 0, from the scalar formula written here."""
+    doc = run_json(capsys, 'sweep-L', CASE1, '--L-max', '14')
+    # Metropolis weights of the tree 1-2, 2-4, 3-4, 4-5 by hand (|N_i| = degree + 1).
+    W = np.array([[2 / 3, 1 / 3, 0, 0, 0], [1 / 3, 5 / 12, 0, 1 / 4, 0], [0, 0, 3 / 4, 1 / 4, 0],
+                  [0, 1 / 4, 1 / 4, 1 / 4, 1 / 4], [0, 0, 0, 1 / 4, 3 / 4]])
+    Ru = np.array([10.0, 12.0, 10.0, 10.0, 5.0])
+    negative = []
+    for L in range(15):
+        NL = 5 * np.linalg.matrix_power(W, L)[0]
+        value = float((NL ** 2 - NL) @ (10.0 / Ru ** 2))
+        row = doc['rows'][L]
+        assert row['phi_ts_eig_min'] == pytest.approx(value, abs=1e-12)
+        assert row['phi_ts_psd'] is (value >= -1e-9 * abs(value))
+        if value < 0:
+            negative.append(L)
+    assert negative == list(range(9, 15))
+    assert doc['phi_ts_not_psd'] == [[9, 14]]
+    assert analyze.main(['sweep-L', CASE1, '--L-max', '14']) == 0
+    assert 'Phi^ts is not >= 0 (Theorem 2 does not apply) at L = 9..14' in capsys.readouterr().out
+
+
+def test_plot_k_chosen_sensors(capsys, tmp_path):
+    """plot-k --sensors 1,3-4 plots those panels."""
+    png = tmp_path / 'k.png'
+    doc = run_json(capsys, 'plot-k', CV2D, '--steps', '5', '--sensors', '1,3-4', '--plot',
+                   str(png))
+    assert [s['id'] for s in doc['sensors']] == [1, 3, 4]
+    png_size(png)
+
+
+def test_montecarlo_reports_its_numerics(capsys):
+    """The JSON says how the errors were simulated and that they stayed in range."""
+    doc = run_json(capsys, 'montecarlo', EXAMPLE1, '--runs', '20', '--steps', '4')
+    assert doc['numerics']['method'] == 'error recursion'
+    assert doc['numerics']['in_range'] is True and doc['numerics']['problems'] == []
+
+
+@pytest.mark.parametrize('args, option', [
+    (['indices', EXAMPLE1, '--every', '0'], '--every'),
+    (['indices', EXAMPLE1, '--last', '0'], '--last'),
+    (['indices', EXAMPLE1, '--sensor', '4'], '--sensor'),
+    (['indices', EXAMPLE1, '--sensor', '2-1'], '--sensor'),
+    (['plot-k', CV2D, '--sensors', '1,x', '--plot', 'x.png'], '--sensors'),
+    (['plot-k', CV2D, '--sensors', '3-7', '--plot', 'x.png'], '--sensors'),
+    (['design', EXAMPLE1, '--eps', '-0.1'], '--eps'),
+    (['design', EXAMPLE1, '--L-max', '-1'], '--L-max'),
+])
+def test_new_argument_errors(capsys, args, option):
+    """The new options refuse bad values with one line naming the option."""
+    rc, out, err = run_error(capsys, *args)
+    assert rc == 2 and out == ''
+    assert_one_line_error(err)
+    assert f'argument {option}:' in err

@@ -161,3 +161,84 @@ def test_monte_carlo_rejects_bad_sizes():
         sim.monte_carlo(sc, 1, 5, 0)
     with pytest.raises(ValueError):
         sim.monte_carlo(sc, 10, 0, 0)
+
+
+def _recorded_run(monkeypatch, sc, runs, steps, seed):
+    """Run monte_carlo recording its draws; return (result, truth (K, runs, n), measurements)."""
+    draws = []
+    original = sim._gaussian
+
+    def recording(rng, cov_chol, size=None):
+        """Draw as core does, and keep a copy of the sample."""
+        out = original(rng, cov_chol, size)
+        draws.append(np.array(out))
+        return out
+
+    monkeypatch.setattr(sim, '_gaussian', recording)
+    res = sim.monte_carlo(sc, runs, steps, seed)
+    monkeypatch.setattr(sim, '_gaussian', original)
+    x = sc.x0 + draws[0]
+    pos, truth, ys = 1, [], []
+    for _ in range(steps):
+        x = x @ sc.F.T + draws[pos]
+        ys.append([x @ s.H.T + draws[pos + 1 + j] for j, s in enumerate(sc.sensors)])
+        truth.append(x)
+        pos += 1 + sc.N
+    return res, np.array(truth), ys
+
+
+def test_error_recursion_is_truth_minus_estimate_while_rounding_is_harmless(monkeypatch):
+    """
+    case5 (F = 2): for 15 steps truth minus run_network's estimate is the simulated error.
+
+    Over 60 steps the truth (about 2^60 times the noise) has lost every digit of the error:
+    truth minus estimate is then off by the size of the error itself.
+    """
+    sc = load_scenario(os.path.join(SCENARIOS, 'case5.yaml'))
+    res, truth, ys = _recorded_run(monkeypatch, sc, 4, 15, 306)
+    for r in range(4):
+        x_hat, _ = run_network(sc, [[y[r] for y in step] for step in ys])
+        expected = truth[:, r][:, None, :] - x_hat
+        assert np.abs(res.errors[r] - expected).max() <= 1e-8 * np.abs(expected).max()
+    res, truth, ys = _recorded_run(monkeypatch, sc, 2, 60, 307)
+    x_hat, _ = run_network(sc, [[y[0] for y in step] for step in ys])
+    naive = truth[:, 0][:, None, :] - x_hat
+    error = res.errors[0, -1]
+    assert np.abs(naive[-1] - error).max() > 0.1 * np.abs(error).max()
+    assert res.problems == []
+
+
+def test_case5_over_300_steps_agrees_with_sigma_t():
+    """case5 (F = 2), 2000 runs x 300 steps: the empirical covariance is Sigma^t throughout."""
+    sc = load_scenario(os.path.join(SCENARIOS, 'case5.yaml'))
+    runs, steps = 2000, 300
+    res = sim.monte_carlo(sc, runs, steps, 308)
+    assert res.problems == []
+    St, Sf = _reference_sigmas(sc, steps)
+    assert rs.rel_err(res.recursion.sigma_t, St) < 1e-9
+    empirical = np.einsum('rkia,rkib->kiab', res.errors, res.errors) / runs
+    p_t = _p_values(res.errors, St)
+    assert p_t[-1].min() > 0.01, p_t[-1]
+    assert p_t.min() > 1e-5 and (p_t < 0.01).mean() < 0.03
+    assert np.abs(_z_scores(empirical, St, runs)).max() < 5.0
+    # The 95% interval of the last step's variance (chi-square, runs dof) contains Sigma^t.
+    lo, hi = stats.chi2.ppf([0.0005, 0.9995], runs) / runs
+    assert np.all((empirical[-1, :, 0, 0] / St[-1, :, 0, 0] > lo)
+                  & (empirical[-1, :, 0, 0] / St[-1, :, 0, 0] < hi))
+    assert _p_values(res.errors, Sf)[-1].max() < 1e-3
+
+
+def test_range_check_says_when_the_filter_diverges():
+    """Sensors that see nothing of F = 1.5: the errors leave the float64 range; it says so."""
+    sc = parse_scenario({
+        'name': 'blind', 'model': {'F': [[1.5]], 'Q': 1.0, 'Q_nominal': 1.0},
+        'initial': {'x0': [0.0], 'P0': 1.0},
+        'sensors': [{'H': [[0.0]], 'R': 1.0, 'R_nominal': 1.0}] * 2,
+        'topology': {'edges': [[1, 2]], 'weights': 'metropolis'}, 'consensus_rounds': 1})
+    with np.errstate(over='ignore', invalid='ignore'):    # Sigma^t overflows too, near k = 875
+        res = sim.monte_carlo(sc, 3, 900, 309)
+    assert res.problems and all('from step k=' in p for p in res.problems)
+    first = int(res.problems[0].split('k=')[1].split(' ')[0])
+    # |e_k| grows like 1.5^k: the limit 1e150 is passed near k = log(1e150) / log(1.5) = 852.
+    assert 780 <= first <= 880
+    assert sim.monte_carlo(sc, 3, 100, 309).problems == []

@@ -10,6 +10,7 @@ satisfied them and that the conclusion held in all of them. docs/PAPER_CHECKS.md
 test to its result.
 """
 
+from fractions import Fraction
 import os
 
 from cmdf_ros.core import topology
@@ -982,3 +983,164 @@ def test_case_5_recursive_relation_and_convergence():
     for key in ('sigma', 'sigma_f', 'sigma_t', 'sigma_f_prior', 'sigma_t_prior'):
         want = getattr(ss, key)[0, 0, 0]
         assert getattr(rec, key)[-1, 0, 0, 0] == pytest.approx(want, rel=1e-9)
+
+
+# Section VI by hand, in exact rational arithmetic ---------------------------------------------
+
+# Metropolis weights of the tree 1-2, 2-4, 3-4, 4-5 (|N_i| = degree + 1), by hand.
+W_TREE = [[Fraction(2, 3), Fraction(1, 3), 0, 0, 0],
+          [Fraction(1, 3), Fraction(5, 12), 0, Fraction(1, 4), 0],
+          [0, 0, Fraction(3, 4), Fraction(1, 4), 0],
+          [0, Fraction(1, 4), Fraction(1, 4), Fraction(1, 4), Fraction(1, 4)],
+          [0, 0, 0, Fraction(1, 4), Fraction(3, 4)]]
+
+
+def _rows(sensor, L_max):
+    """Yield (L, row `sensor` of W^L) exactly, for L = 0..L_max."""
+    row = [Fraction(int(j == sensor)) for j in range(5)]
+    for L in range(L_max + 1):
+        yield L, row
+        row = [sum(row[k] * W_TREE[k][j] for k in range(5)) for j in range(5)]
+
+
+def _hand_case(Ru, Qu, row):
+    """
+    Return (phi_ts, sigma, sigma_f, sigma_t) of one sensor, one step from 20, as Fractions.
+
+    F = 2, Q = 10, H = 1, R = 10 (Section VI); the scalar forms of eqs. (phis), (phif),
+    (phit), (lemma sigmat-sigma 4) and of the three recursions, with N l_ij = 5 row[j].
+    """
+    NL = [5 * w for w in row]
+    phi = sum(v / 10 for v in NL)
+    phi_f = sum(v / Fraction(r) for v, r in zip(NL, Ru))
+    phi_t = sum(v * v * Fraction(10, r * r) for v, r in zip(NL, Ru))
+    phi_ts = sum((v * v - v) * Fraction(10, r * r) for v, r in zip(NL, Ru))
+    prior, prior_f = Fraction(4 * 20 + 10), 4 * 20 + Fraction(Qu)
+    sigma = 1 / (1 / prior + phi)
+    sigma_f = 1 / (1 / prior_f + phi_f)
+    sigma_t = (sigma_f / prior_f) ** 2 * prior + sigma_f ** 2 * phi_t
+    return phi_ts, sigma, sigma_f, sigma_t
+
+
+CASE1_RU = (10, 12, 10, 10, 5)
+
+
+def test_case_1_phi_ts_negative_although_sigma_t_above_sigma():
+    """
+    Case 1, sensor 1: Phi^ts < 0 exactly for every L >= 9, yet Sigma^t > Sigma.
+
+    Checked to L = 300 (least -0.0329 at L = 13), against the text's "tendency Phi^ts >= 0":
+    Theorem 2's conclusion holds without its hypothesis. In float64 the core's Phi^ts is negative
+    for L = 9..219 and beyond that below rounding (|Phi^ts| < 1e-14).
+    """
+    sc = _case('case1')
+    values = {}
+    for L, row in _rows(0, 300):
+        pts, s, _, st = _hand_case(CASE1_RU, 10, row)
+        values[L] = pts
+        assert (pts < 0) == (L >= 9), L
+        assert st > s, L
+        core = phi_terms(sc, L).phi_ts[0, 0, 0]
+        assert abs(core - float(pts)) <= 1e-14
+        if 9 <= L <= 219:
+            assert core < 0, L
+    worst = min(range(9, 60), key=values.get)
+    assert worst == 13 and float(values[13]) == pytest.approx(-0.0328932, abs=1e-7)
+
+
+def _first_switch(Ru, Qu, sensor, before, after, L_max=60):
+    """Return the first L from which `after(s, sf, st)` holds to L_max (`before` until then)."""
+    first = None
+    for L, row in _rows(sensor, L_max):
+        _, s, sf, st = _hand_case(Ru, Qu, row)
+        if after(s, sf, st):
+            first = L if first is None else first
+        else:
+            assert first is None and (L == 0 or before(s, sf, st)), (sensor, L)
+    return first
+
+
+def test_case_1_thresholds_are_per_sensor():
+    """
+    Case 1: Sigma^f < Sigma from L = 5 for sensor 1 only.
+
+    Sensor 2 switches at L = 2, sensor 3
+    at L = 2, sensor 4 at L = 1, sensor 5 is there from L = 0 (Sigma <= Sigma^f before, with
+    equality while a sensor fuses only sensors whose R^u is right: 1, 3, 4 at L = 0, 3 at 1).
+    """
+    switches = [_first_switch(CASE1_RU, 10, i, lambda s, sf, st: s <= sf,
+                              lambda s, sf, st: sf < s) for i in range(5)]
+    assert switches == [5, 2, 2, 1, 0]
+
+
+def test_case_3a_limiting_regime_starts_at_l24():
+    """
+    Case 3a (Q^u = 20): the limiting regime starts for sensor 1 at L = 24.
+
+    Sigma < Sigma^t < Sigma^f, the L -> infinity regime of the text, holds
+    for sensor 1 from L = 24 on (before: Sigma < Sigma^f < Sigma^t), beyond sweep-L's default
+    L-max of 20; sensors 2..5 from L = 20, 21, 16, 21.
+    """
+    switches = [_first_switch((10,) * 5, 20, i, lambda s, sf, st: s < sf < st,
+                              lambda s, sf, st: s < st < sf) for i in range(5)]
+    assert switches == [24, 20, 21, 16, 21]
+
+
+def test_case_4_phi_ts_stays_negative():
+    """Case 4, sensor 1: Phi^ts >= 0 for L <= 19 and < 0 for every L >= 20 (exact, to 300)."""
+    for L, row in _rows(0, 300):
+        assert (_hand_case((10, 20, 10, 20, 10), 20, row)[0] >= 0) == (L <= 19), L
+
+
+def _rho_reading(sc, ss, i):
+    """
+    Return Theorem 9's rho as printed, reading R~^u_i as R~^u(L)_i (blocks h_ij R^u_j).
+
+    S^f = F Sf P Sf F^T and the signed lbar as printed; the Delta R term then carries the
+    factors N l_ij, as the proof's step from (secalg vecsigmat 8) needs.
+    """
+    fro = np.linalg.norm
+    F, sf, P = np.array(sc.F), ss.sigma_f[i], ss.P[i]
+    NL = sc.N * np.linalg.matrix_power(np.array(sc.W), sc.L)[i]
+    active = [j for j in range(sc.N) if NL[j] != 0]
+    S = F @ sf @ P @ sf @ F.T
+    G = [NL[j] * np.linalg.solve(sc.sensors[j].R_nominal, sc.sensors[j].H) for j in active]
+    M = np.block([[a @ S @ b.T for b in G] for a in G])
+    first = sum((NL[j] ** 2 - NL[j]) * fro(S) * fro(sc.sensors[j].H.T @ G[k] / NL[j])
+                for k, j in enumerate(active))
+    dR = np.sqrt(sum(fro(sc.sensors[j].R_nominal - sc.sensors[j].R) ** 2 for j in active))
+    return first + fro(M) * dR + fro(P) * fro(sc.Q_nominal - sc.Q)
+
+
+def _within(ss, i, rho):
+    tr, tf = np.trace(ss.sigma_t_prior[i]), np.trace(ss.sigma_f_prior[i])
+    tol = 1e-9 * tr
+    return max(0.0, tf - rho) - tol <= tr <= tf + rho + tol
+
+
+def test_theorem_9_with_r_tilde_read_with_the_consensus_factors():
+    """
+    Theorem 9 with R~^u read as R~^u(L): only the signed lbar still fails.
+
+    Read with R~^u(L) (the reading the proof needs), the printed bound holds on case1 sensor
+    5 and on scalar counterexample a), which fail only without the factors N l_ij; it still
+    fails where the signed lbar makes rho negative (example1 sensor 1, counterexample b);
+    on 80 random systems it holds for every sensor.
+    """
+    for sc, i, holds in ((_case('case1'), 4, True), (_case('example1'), 0, False),
+                         (_scalar_path([1.0, 1.0, 1.0], [0.5, 1.0, 1.0], 0), 0, True),
+                         (_scalar_path([1.0, 1.0, 0.1], [1.0, 1.0, 0.1], 2), 0, False)):
+        ss = steady_state(sc)
+        assert bool(_within(ss, i, _rho_reading(sc, ss, i))) is holds
+        lo, hi = ss.trace_bound_printed[i]
+        assert not lo <= np.trace(ss.sigma_t_prior[i]) <= hi      # as the code reads it
+    count = 0
+    for sc in _random_scenarios(91, 80, dq=lambda r: rs.SIGNS[r.integers(4)]):
+        try:
+            ss = steady_state(sc)
+        except NotStabilisableError:
+            continue
+        for i in range(sc.N):
+            assert bool(_within(ss, i, _rho_reading(sc, ss, i)))
+            count += 1
+    assert count >= 300

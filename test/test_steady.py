@@ -178,3 +178,93 @@ def test_cv2d_without_consensus_is_not_detectable():
         assert _named(message, sensor), message
     # one consensus round fuses both axes on the ring
     _check_residuals(sc.with_L(1), steady_state(sc.with_L(1)))
+
+
+# the batched solvers and the trace bound's terms ----------------------------------------------
+
+def test_batched_dare_and_stein_solve_their_equations():
+    """core.riccati on stacks: residuals vanish, the DARE solution is stabilising; n >= 10 too."""
+    from cmdf_ros.core import riccati
+
+    rng = np.random.default_rng(103)
+    for t in range(12):
+        n, N = int(rng.integers(2, 5)), int(rng.integers(2, 6))
+        # Unstable F with information of full rank, or stable F with rank-deficient Phi_i
+        # (m_i < n): a stabilising solution exists either way.
+        unstable = t % 2 == 0
+        F = rs.random_F(rng, n, 1.2 if unstable else 0.9)
+        Q = rs.random_spd(rng, n)
+        Hs = [rng.standard_normal((n if unstable else int(rng.integers(1, n)), n))
+              for _ in range(N)]
+        Phi = np.array([rs.sym(H.T @ H) for H in Hs])
+        X = riccati.information_dare(F, Q, Phi)
+        for i in range(N):
+            post = np.linalg.inv(np.linalg.inv(X[i]) + Phi[i])
+            _close(F @ post @ F.T + Q, X[i], 1e-10)
+            assert _spectral_radius(F @ post @ np.linalg.inv(X[i])) < 1.0
+    A = np.array([rs.random_F(rng, 12, 0.9) for _ in range(3)])
+    C = np.array([rs.random_spd(rng, 12) for _ in range(3)])
+    X = riccati.stein(A, C)                                  # the doubling branch (n >= 10)
+    for i in range(3):
+        _close(A[i] @ X[i] @ A[i].T + C[i], X[i], 1e-10)
+
+
+def test_trace_bound_terms_from_the_block_matrix():
+    """
+    The corrected and printed rho equal their definition with the block matrix formed here.
+
+    The Delta R term is ||M||_F ||Delta R-bar||_F with M the block matrix of
+    c_ij c_ik (R^u_j)^-1 H_j S H_k^T (R^u_k)^-1 (np.block), c = N l_ij corrected, 1 printed;
+    trace_gap is Tr(Sigma^t prior) - Tr(Sigma^f prior).
+    """
+    fro = np.linalg.norm
+    rng = np.random.default_rng(104)
+    checked = 0
+    for t in range(30):
+        sc = parse_scenario(rs.random_system(rng, dq=rs.SIGNS[t % 4], dr='mixed'))
+        try:
+            ss = steady_state(sc)
+        except NotStabilisableError:
+            continue
+        F = np.array(sc.F)
+        NL = sc.N * np.linalg.matrix_power(np.array(sc.W), sc.L)
+        for i in range(sc.N):
+            sf, P = ss.sigma_f[i], ss.P[i]
+            active = [j for j in range(sc.N) if NL[i, j] != 0]
+            blocks = [np.linalg.solve(sc.sensors[j].R_nominal, sc.sensors[j].H) for j in active]
+            dR = np.sqrt(sum(fro(sc.sensors[j].R_nominal - sc.sensors[j].R) ** 2
+                             for j in active))
+            tail = fro(P) * fro(sc.Q_nominal - sc.Q)
+            for S, weights, signed, got in (
+                    (sf @ F.T @ P @ F @ sf, [NL[i, j] for j in active], False, ss.rho[i]),
+                    (F @ sf @ P @ sf @ F.T, [1.0] * len(active), True, ss.rho_printed[i])):
+                M = np.block([[wa * a @ S @ (wb * b).T for wb, b in zip(weights, blocks)]
+                              for wa, a in zip(weights, blocks)])
+                lbar = [NL[i, j] ** 2 - NL[i, j] for j in active]
+                first = sum((lb if signed else abs(lb)) * fro(S) * fro(sc.sensors[j].H.T @ b)
+                            for lb, j, b in zip(lbar, active, blocks))
+                rho = first + fro(M) * dR + tail
+                assert abs(got - rho) <= 1e-9 * max(1.0, abs(rho))
+            gap = np.trace(ss.sigma_t_prior[i]) - np.trace(ss.sigma_f_prior[i])
+            assert abs(ss.trace_gap[i] - gap) <= 1e-12 * np.trace(ss.sigma_t_prior[i])
+        checked += 1
+    assert checked >= 15
+
+
+def test_index_step_equals_index_recursion_bit_for_bit():
+    """The monitor steps index_step; its indices must be index_recursion's exactly."""
+    from cmdf_ros.core.indices import index_step, phi_terms
+
+    rng = np.random.default_rng(105)
+    for sc in [load_scenario(os.path.join(SCENARIOS, 'cv2d.yaml'))] + [
+            parse_scenario(rs.random_system(rng)) for _ in range(3)]:
+        rec = index_recursion(sc, 6)
+        terms = phi_terms(sc)
+        cur = {key: np.broadcast_to(sc.P0, (sc.N, sc.n, sc.n)).copy()
+               for key in ('sigma', 'sigma_f', 'sigma_t')}
+        for k in range(6):
+            res = index_step(sc, terms, cur['sigma'], cur['sigma_f'], cur['sigma_t'])
+            for key in ('sigma', 'sigma_f', 'sigma_t', 'sigma_prior', 'sigma_f_prior',
+                        'sigma_t_prior', 'r_ts', 'sigma_t_tilde'):
+                assert np.array_equal(res[key], getattr(rec, key)[k]), (k, key)
+            cur = {key: res[key] for key in cur}

@@ -25,15 +25,24 @@ The covariances are constant in a scenario, so the Phi terms are constant over k
 Without the actual covariances (``Scenario.has_actual`` False) only what the filters know is
 computed: A_j, Phi^f and Sigma^f (with G); every quantity that needs Q or R_j (B, C, D, Phi,
 Phi^t, Phi^ts, Phibar^tf, Phi~, Sigma, Sigma^t, R^ts, Sigma~^t) is None.
+
+The Loewner order (`loewner`, `relation`, `RELATION_TOL`) lives in core.relations and is
+re-exported here, where it always was.
 """
 
-from dataclasses import dataclass
-from itertools import permutations
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from .actual import ActualCovariancesUnknown
 from .linalg import sym
+from .relations import difference, loewner, relation, RELATION_TOL, relation_texts
+from .relations import semidefinite
+
+__all__ = ['difference', 'index_recursion', 'index_step', 'loewner', 'one_step', 'phi_terms',
+           'phi_terms_from_coefficients', 'PhiTerms', 'Recursion', 'relation', 'RELATION_TOL',
+           'relation_texts', 'relations', 'semidefinite', 'sensor_terms']
 
 
 def _inv(A):
@@ -125,8 +134,103 @@ def phi_terms_from_coefficients(scenario, WL, L=-1, available=None):
                     phi_tilde=wsum(NL, C), available=available)
 
 
-def _prior(F, P, Q):
-    return sym(np.einsum('ab,ibc,dc->iad', F, P, F) + Q)
+class _Stepper:
+    """
+    One step of the recursions of every sensor, with what does not change precomputed.
+
+    The posteriors are stacked as (Sigma^f, Sigma, Sigma^t) (nominal only: Sigma^f). Priors
+    come from products with kron(F, F) on the flattened posteriors (vec(F X F^T) =
+    (F kron F) vec(X)), upper triangle only, so they are exactly symmetric; Sigma^f has a
+    product of its own, so that it is computed the same way, bit for bit, with or without the
+    actual covariances. The two posteriors of the information form come from one batched
+    inverse, (P^-1 + Phi)^-1 = (I + P Phi)^-1 P, symmetrised as (X + X^T) / 2, and the
+    inverse for Sigma^f is the gain factor G = Sigma^f_{k|k} (Sigma^f_{k|k-1})^-1 =
+    (I + Sigma^f_{k|k-1} Phi^f)^-1 = I - K^f H~. `index_step` and `index_recursion` run this
+    very arithmetic, so the monitor's indices equal the recursion's bit for bit.
+    """
+
+    ORDER = ('sigma_f', 'sigma', 'sigma_t')
+
+    def __init__(self, scenario, terms):
+        F = np.asarray(scenario.F, dtype=float)
+        N, n = scenario.N, scenario.n
+        self.N, self.n = N, n
+        rows, cols = np.triu_indices(n)
+        upper = rows * n + cols
+        index = np.empty((n, n), dtype=int)
+        index[rows, cols] = index[cols, rows] = np.arange(len(upper))
+        self.upper_to_full = index.ravel()
+        self.FF = np.ascontiguousarray(np.kron(F, F).T[:, upper])
+        self.eye = np.eye(n)
+        self.terms = terms
+        self.actual = scenario.Q is not None and terms.phi is not None
+        if self.actual:
+            Q = np.stack([scenario.Q_nominal, scenario.Q, scenario.Q])
+            self.phi = np.stack([terms.phi_f, terms.phi])          # (2, N, n, n)
+            self.groups = (slice(0, 1), slice(1, 3))
+        else:
+            Q = np.asarray(scenario.Q_nominal)[None]
+            self.phi = terms.phi_f[None]
+            self.groups = (slice(0, 1),)
+        self.Q = Q.reshape(len(Q), 1, n * n)[..., upper]
+
+    @staticmethod
+    def symmetric(X, out):
+        """Write (X + X^T) / 2 (batched) into out; return out."""
+        np.add(X, np.swapaxes(X, -1, -2), out=out)
+        out *= 0.5
+        return out
+
+    def priors(self, post, out=None):
+        """Return F X F^T + Q of stacked posteriors (m, N, n, n) (into out when given)."""
+        N, n = self.N, self.n
+        out = np.empty_like(post) if out is None else out
+        for group in self.groups:
+            block = post[group]
+            count = block.shape[0]
+            upper = (block.reshape(count * N, n * n) @ self.FF).reshape(count, N, -1)
+            upper += self.Q[group]
+            np.take(upper, self.upper_to_full, axis=-1, out=out[group].reshape(count, N, n * n),
+                    mode='clip')
+        return out
+
+    def step(self, post, prior_out=None, post_out=None, prop_out=None):
+        """
+        Advance stacked posteriors (3, N, n, n) in the order ORDER (nominal only: 1).
+
+        Returns (priors, posteriors, G, propagated): G = I - K^f H~ (N, n, n) and
+        propagated = G Sigma^t_{k|k-1} G^T (None without the actual covariances). The
+        results go into the contiguous arrays *_out when given.
+        """
+        prior = self.priors(post, prior_out)
+        m = len(self.phi)
+        info = np.linalg.inv(self.eye + prior[:m] @ self.phi)
+        out = np.empty_like(prior) if post_out is None else post_out
+        self.symmetric(info @ prior[:m], out[:m])
+        G = info[0]
+        if not self.actual:
+            return prior, out, G, None
+        sf = out[0]
+        propagated = np.matmul(G @ prior[2], np.swapaxes(G, -1, -2), out=prop_out)
+        self.symmetric(propagated + sf @ self.terms.phi_t @ sf, out[2])
+        return prior, out, G, propagated
+
+
+def _extras(terms, sigma_f, propagated):
+    """Return (R^ts, Sigma~^t) = (Sf Phi^ts Sf, G St_prior G^T + Sf Phi~ Sf) (batched)."""
+    r_ts = sym(sigma_f @ terms.phi_ts @ sigma_f)
+    st_tilde = sym(propagated + sigma_f @ terms.phi_tilde @ sigma_f)
+    return r_ts, st_tilde
+
+
+def _stepper(scenario, terms):
+    """Return the `_Stepper` of (scenario, terms), kept on `terms` for the next call."""
+    cached = terms.__dict__.get('_stepper')
+    if cached is not None and cached[0] is scenario:
+        return cached[1]
+    stepper = _Stepper(scenario, terms)
+    object.__setattr__(terms, '_stepper', (scenario, stepper))
+    return stepper
 
 
 def index_step(scenario, terms, sigma, sigma_f, sigma_t):
@@ -138,26 +242,17 @@ def index_step(scenario, terms, sigma, sigma_f, sigma_t):
     Without the actual covariances only sigma_f_prior, sigma_f and gain_factor are computed
     (sigma and sigma_t may then be None) and the other values are None.
     """
-    F = scenario.F
-    sfp = _prior(F, sigma_f, scenario.Q_nominal)
-    sf_post = _inv(_inv(sfp) + terms.phi_f)
-    G = sf_post @ np.linalg.inv(sfp)
-    if scenario.Q is None or terms.phi is None:
+    stepper = _stepper(scenario, terms)
+    if not stepper.actual:
+        prior, post, G, _ = stepper.step(np.asarray(sigma_f, dtype=float)[None])
         out = dict.fromkeys(_KEYS)
-        out.update(sigma_f_prior=sfp, sigma_f=sf_post, gain_factor=G)
+        out.update(sigma_f_prior=prior[0], sigma_f=post[0], gain_factor=G)
         return out
-    sp = _prior(F, sigma, scenario.Q)
-    stp = _prior(F, sigma_t, scenario.Q)
-    s_post = _inv(_inv(sp) + terms.phi)
-    propagated = G @ stp @ np.swapaxes(G, -1, -2)
-    st_post = sym(propagated + sf_post @ terms.phi_t @ sf_post)
-    # R^ts = K^f (R-bar - R~) K^f^T = Sigma^f Phi^ts Sigma^f: the paper's
-    # eq. (lemma sigmat-sigma 2) after Sigma^f_{k|k-1} C-bar = Sigma^f_{k|k}.
-    r_ts = sym(sf_post @ terms.phi_ts @ sf_post)
-    st_tilde = sym(propagated + sf_post @ terms.phi_tilde @ sf_post)
-    return {'sigma_prior': sp, 'sigma': s_post, 'sigma_f_prior': sfp, 'sigma_f': sf_post,
-            'sigma_t_prior': stp, 'sigma_t': st_post, 'gain_factor': G, 'r_ts': r_ts,
-            'sigma_t_tilde': st_tilde}
+    prior, post, G, propagated = stepper.step(np.stack([sigma_f, sigma, sigma_t]))
+    r_ts, st_tilde = _extras(terms, post[0], propagated)
+    return {'sigma_prior': prior[1], 'sigma': post[1], 'sigma_f_prior': prior[0],
+            'sigma_f': post[0], 'sigma_t_prior': prior[2], 'sigma_t': post[2],
+            'gain_factor': G, 'r_ts': r_ts, 'sigma_t_tilde': st_tilde}
 
 
 @dataclass(frozen=True)
@@ -165,7 +260,10 @@ class Recursion:
     """
     The indices over steps k = 1..K; every array is (K, N, n, n), posteriors unless 'prior'.
 
+    The arrays are views into the stacked (K, 3, N, n, n) storage the recursion writes.
     Without the actual covariances only sigma_f_prior and sigma_f are arrays, the rest None.
+    `r_ts` and `sigma_t_tilde` (Proposition 1), which feed no later step, are computed for all
+    steps at once when first asked for, from `propagated` = G Sigma^t_{k|k-1} G^T.
     """
 
     terms: PhiTerms
@@ -175,117 +273,66 @@ class Recursion:
     sigma_f: np.ndarray
     sigma_t_prior: np.ndarray
     sigma_t: np.ndarray
-    r_ts: np.ndarray
-    sigma_t_tilde: np.ndarray
+    propagated: np.ndarray = field(default=None, repr=False)
 
     @property
     def steps(self):
         """Return K, the number of steps."""
         return self.sigma_f.shape[0]
 
+    @cached_property
+    def _extras(self):
+        if self.propagated is None:
+            return None, None
+        return _extras(self.terms, self.sigma_f, self.propagated)
+
+    @property
+    def r_ts(self):
+        """Return R^ts = Sigma^f Phi^ts Sigma^f (K, N, n, n), or None."""
+        return self._extras[0]
+
+    @property
+    def sigma_t_tilde(self):
+        """Return Sigma~^t = G Sigma^t_{k|k-1} G^T + Sigma^f Phi~ Sigma^f (K, N, n, n), or None."""
+        return self._extras[1]
+
 
 _KEYS = ('sigma_prior', 'sigma', 'sigma_f_prior', 'sigma_f', 'sigma_t_prior', 'sigma_t',
          'r_ts', 'sigma_t_tilde')
-_NOMINAL_KEYS = ('sigma_f_prior', 'sigma_f')
 
 
 def index_recursion(scenario, steps, L=None, P0=None):
     """
     Run the three index recursions for `steps` steps from Sigma_{0|0} (default P0 for all).
 
-    `P0` may be (n, n) (shared, as in Assumption 1) or (N, n, n) per sensor.
+    `P0` may be (n, n) (shared, as in Assumption 1) or (N, n, n) per sensor. The steps run
+    through `_Stepper`, the arithmetic of `index_step`.
     """
     if steps < 0:
         raise ValueError(f'steps: must be >= 0, got {steps}')
     terms = phi_terms(scenario, L)
     N, n = scenario.N, scenario.n
+    stepper = _stepper(scenario, terms)
+    names = _Stepper.ORDER if stepper.actual else ('sigma_f',)
     start = scenario.P0 if P0 is None else np.asarray(P0, dtype=float)
-    start = np.broadcast_to(start, (N, n, n)).copy()
-    sigma, sigma_f, sigma_t = start, start.copy(), start.copy()
-    keys = _KEYS if terms.phi is not None and scenario.Q is not None else _NOMINAL_KEYS
-    out = dict.fromkeys(_KEYS)
-    out.update((key, np.empty((steps, N, n, n))) for key in keys)
+    post = np.broadcast_to(start, (len(names), N, n, n)).copy()
+    # Each step writes straight into its slots; the fields are views of these arrays.
+    priors = np.empty((steps, len(names), N, n, n))
+    posts = np.empty((steps, len(names), N, n, n))
+    propagated = np.empty((steps, N, n, n)) if stepper.actual else None
     for k in range(steps):
-        res = index_step(scenario, terms, sigma, sigma_f, sigma_t)
-        for key in keys:
-            out[key][k] = res[key]
-        sigma, sigma_f, sigma_t = res['sigma'], res['sigma_f'], res['sigma_t']
-    return Recursion(terms=terms, **out)
+        stepper.step(post, priors[k], posts[k], None if propagated is None else propagated[k])
+        post = posts[k]
+    out = dict.fromkeys(_KEYS[:6])
+    for j, name in enumerate(names):
+        out[name + '_prior'] = priors[:, j]
+        out[name] = posts[:, j]
+    return Recursion(terms=terms, propagated=propagated, **out)
 
 
 def one_step(scenario, L=None, P_prev=None):
     """Return the one-step indices under Assumption 1 (all three equal at k-1): a Recursion K=1."""
     return index_recursion(scenario, 1, L=L, P0=P_prev)
-
-
-# Loewner order ------------------------------------------------------------------------------
-
-RELATION_TOL = 1e-9
-"""Relative tolerance of the Loewner comparisons: A <= B when eig(B - A) >= -tol * scale."""
-
-
-def loewner(A, B, tol=RELATION_TOL):
-    """
-    Compare symmetric A and B (batched over leading axes) in the Loewner order.
-
-    Returns an array of strings: '=' (A - B is zero within tolerance), '<=' (B - A >= 0),
-    '>=' (A - B >= 0) or 'incomparable'. The tolerance is relative to the larger of the two
-    spectral norms, so the verdict does not depend on the units of the state.
-    """
-    A = np.asarray(A, dtype=float)
-    B = np.asarray(B, dtype=float)
-    ev = np.linalg.eigvalsh(sym(B - A))
-    scale = np.maximum(np.abs(np.linalg.eigvalsh(sym(A))).max(axis=-1),
-                       np.abs(np.linalg.eigvalsh(sym(B))).max(axis=-1))
-    eps = tol * np.maximum(scale, np.finfo(float).tiny)
-    ge = ev.min(axis=-1) >= -eps          # B - A >= 0  <=>  A <= B
-    le = ev.max(axis=-1) <= eps           # B - A <= 0  <=>  A >= B
-    out = np.where(ge & le, '=', np.where(ge, '<=', np.where(le, '>=', 'incomparable')))
-    return out if out.ndim else str(out)
-
-
-_NAMES = ('Sigma', 'Sigma^f', 'Sigma^t')
-
-
-def relation(sigma, sigma_f, sigma_t, tol=RELATION_TOL):
-    """
-    Return the Loewner relation of one sensor's three posteriors as text.
-
-    A chain such as 'Sigma <= Sigma^t <= Sigma^f' when the three are totally ordered, else the
-    pairwise facts joined by ', ' with the incomparable pairs named, e.g.
-    'Sigma <= Sigma^f, Sigma^t incomparable Sigma, Sigma^t incomparable Sigma^f'.
-    """
-    mats = (sigma, sigma_f, sigma_t)
-    rel = {}
-    for a in range(3):
-        for b in range(a + 1, 3):
-            rel[(a, b)] = loewner(mats[a], mats[b], tol)
-    # a <= b for every consecutive pair of a permutation means a chain exists.
-    for order in permutations(range(3)):
-        ok = True
-        for p in range(2):
-            a, b = order[p], order[p + 1]
-            r = rel[(a, b)] if a < b else _flip(rel[(b, a)])
-            if r not in ('<=', '='):
-                ok = False
-        if ok:
-            a, b, c = order
-            r1 = _chain_op(rel, a, b)
-            r2 = _chain_op(rel, b, c)
-            return f'{_NAMES[a]} {r1} {_NAMES[b]} {r2} {_NAMES[c]}'
-    parts = []
-    for (a, b), r in rel.items():
-        parts.append(f'{_NAMES[a]} {r} {_NAMES[b]}')
-    return ', '.join(parts)
-
-
-def _flip(r):
-    return {'<=': '>=', '>=': '<=', '=': '=', 'incomparable': 'incomparable'}[str(r)]
-
-
-def _chain_op(rel, a, b):
-    r = rel[(a, b)] if a < b else _flip(rel[(b, a)])
-    return '=' if r == '=' else '<='
 
 
 def relations(rec, k=None, tol=RELATION_TOL):

@@ -9,6 +9,11 @@ error covariance P0 = Sigma^t_{0|0}. The draw order is fixed (x_0; then per step
 from one Generator), so the ROS plant node and the offline tools produce the same numbers
 from the same seed. Nothing can be simulated without the actual covariances: `Plant`,
 `simulate` and `monte_carlo` then raise core.actual.ActualCovariancesUnknown.
+
+`monte_carlo` simulates the estimation errors directly (the error recursion of `_mc_errors`
+needs only w and v), never truth minus estimate, so unstable models (F = 2) work for any
+number of steps; `MonteCarloResult.problems` says when something still leaves the float64
+range (a diverging filter).
 """
 
 import numpy as np
@@ -90,38 +95,73 @@ def simulate(scenario, steps, seed):
     return np.array(truth), measurements
 
 
+ERROR_LIMIT = 1e150
+"""Largest |error| the Monte Carlo trusts: beyond it e e^T, summed over runs, overflows."""
+
+
 def _mc_errors(scenario, runs, steps, rng, L, progress=None):
     """
     Return the estimation errors e_{i,k|k} (runs, K, N, n) of CMDF over `runs` realisations.
 
-    The gains of CMDF do not depend on the data (Sigma^f is deterministic), so all runs share
-    them and the filter is applied to every run at once; the estimate follows eq. (cal xf):
-    x_{k|k} = Sigma^f_{k|k} ((Sigma^f_{k|k-1})^-1 x_{k|k-1} + sum_j N l^(L)_ij H_j^T R^u_j^-1 y_j).
+    The filter is linear and its gains do not depend on the data (Sigma^f is deterministic),
+    so the error is simulated directly, with no truth to subtract: from the estimate of eq.
+    (cal xf), x_{k|k} = Sigma^f_{k|k} ((Sigma^f_{k|k-1})^-1 F x_{k-1|k-1}
+    + sum_j N l^(L)_ij H_j^T (R^u_j)^-1 y_j), with y_j = H_j x_k + v_j, x_k = F x_{k-1} + w
+    and Sigma^f_{k|k} ((Sigma^f_{k|k-1})^-1 + Phi^f) = I,
+
+        e_{k|k} = G_k (F e_{k-1|k-1} + w_{k-1}) - Sigma^f_{k|k} sum_j l_ij N H_j^T (R^u_j)^-1 v_j
+
+    with G_k = Sigma^f_{k|k} (Sigma^f_{k|k-1})^-1 = I - K^f H~ and e_{0|0} = x_0 - x0. The draws
+    are those of the plant, in its order (x_0; per step w, v_1..v_N), so the errors equal
+    truth minus estimate wherever the truth can be represented (F = 2 makes x_k grow like
+    2^k, whose float64 rounding swamps the noise after about 40 steps; the errors do not grow).
     """
     s = scenario.with_L(L) if L is not None else scenario
     N, n = s.N, s.n
     WL = np.linalg.matrix_power(s.W, s.L)
     rec = index_recursion(s, steps)
+    # G^T = (Sigma^f_{k|k-1})^-1 Sigma^f_{k|k}, both symmetric.
+    gains = np.swapaxes(np.linalg.solve(rec.sigma_f_prior, rec.sigma_f), -1, -2)
     chol_Q = factor(s.Q)
     chol_R = [factor(sen.R) for sen in s.sensors]
-    # G_j = N H_j^T (R^u_j)^-1 maps y_j to its round-0 V_j.
-    G = [N * np.linalg.solve(sen.R_nominal, sen.H).T for sen in s.sensors]
-    x = s.x0 + _gaussian(rng, np.linalg.cholesky(s.P0), runs)          # (runs, n)
-    xhat = np.broadcast_to(s.x0, (runs, N, n)).copy()
+    # B_j = N H_j^T (R^u_j)^-1 maps v_j to its part of the round-0 V_j.
+    B = [N * np.linalg.solve(sen.R_nominal, sen.H).T for sen in s.sensors]
+    e = np.broadcast_to(_gaussian(rng, np.linalg.cholesky(s.P0), runs)[:, None, :],
+                        (runs, N, n))
     errors = np.empty((runs, steps, N, n))
     for k in range(steps):
-        x = x @ s.F.T + _gaussian(rng, chol_Q, runs)
-        V0 = np.stack([(x @ sen.H.T + _gaussian(rng, c, runs)) @ g.T
-                       for sen, c, g in zip(s.sensors, chol_R, G)], axis=1)  # (runs, N, n)
-        VL = np.einsum('ij,rjn->rin', WL, V0)
-        xprior = xhat @ s.F.T
-        info_prior = np.linalg.inv(rec.sigma_f_prior[k])                # (N, n, n)
-        rhs = np.einsum('iab,rib->ria', info_prior, xprior) + VL
-        xhat = np.einsum('iab,rib->ria', rec.sigma_f[k], rhs)
-        errors[:, k] = x[:, None, :] - xhat
+        w = _gaussian(rng, chol_Q, runs)                                   # (runs, n)
+        V0 = np.stack([_gaussian(rng, c, runs) @ b.T for c, b in zip(chol_R, B)], axis=1)
+        VL = np.einsum('ij,rjn->rin', WL, V0)                              # (runs, N, n)
+        pred = e @ s.F.T + w[:, None, :]
+        e = (np.einsum('iab,rib->ria', gains[k], pred)
+             - np.einsum('iab,rib->ria', rec.sigma_f[k], VL))
+        errors[:, k] = e
         if progress is not None:
             progress(k + 1, steps)
-    return errors
+    return errors, rec
+
+
+def range_problems(errors, recursion, limit=ERROR_LIMIT):
+    """
+    Return what is out of the range float64 can represent here, as messages (empty: none).
+
+    The errors and the analytic Sigma^t and Sigma^f must be finite and below `limit` in
+    magnitude (a stable filter keeps them bounded; an unstable one, e.g. without a steady
+    state, grows them until they overflow); each message names the first bad step.
+    """
+    out = []
+    checks = [('estimation errors', np.abs(errors).max(axis=(0, 2, 3)))]
+    for name in ('sigma_t', 'sigma_f'):
+        C = getattr(recursion, name)
+        checks.append((f'analytic {name}', np.abs(C).max(axis=(1, 2, 3))))
+    for what, per_step in checks:
+        bad = ~np.isfinite(per_step) | (per_step > limit)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0]) + 1
+            out.append(f'{what} out of the float64 range from step k={k} (|value| > '
+                       f'{limit:g} or not finite): the filter diverges; shorten the run')
+    return out
 
 
 class MonteCarloResult:
@@ -132,6 +172,8 @@ class MonteCarloResult:
         self.errors = errors
         self.recursion = recursion
         self.runs = errors.shape[0]
+        self.problems = range_problems(errors, recursion)
+        """Messages when something is out of the float64 range (`range_problems`)."""
         # E{e e^T} about the known mean 0 (the filter is unbiased from an unbiased start).
         self.empirical = np.einsum('rkia,rkib->kiab', errors, errors) / self.runs
 
@@ -164,5 +206,5 @@ def monte_carlo(scenario, runs, steps, seed, L=None, progress=None):
         raise ValueError(f'steps: need at least 1, got {steps}')
     s = scenario.with_L(L) if L is not None else scenario
     rng = np.random.default_rng(seed)
-    errors = _mc_errors(s, runs, steps, rng, None, progress)
-    return MonteCarloResult(errors, index_recursion(s, steps))
+    errors, rec = _mc_errors(s, runs, steps, rng, None, progress)
+    return MonteCarloResult(errors, rec)

@@ -9,6 +9,8 @@ Subcommands (each prints a readable table, or with ``--json`` one JSON document 
     steady SCENARIO           steady states and the trace bound (printed and corrected)
     montecarlo SCENARIO       empirical error covariance against Sigma^t and Sigma^f
     plot-k SCENARIO           traces of the indices against k with steady levels (Case 5)
+    design SCENARIO           rounds, inflation and sensitivity from the steady states
+    identify SCENARIO RECORD  the actual Q, R_i identified from a run's innovations (no truth)
 
 Exit status: 0 success, 1 an output file could not be written, 2 a usage error or an invalid
 scenario (one line on stderr, never a traceback), 3 no steady state (Assumption 4 fails).
@@ -24,6 +26,7 @@ scipy or matplotlib, and this package never imports rclpy.
 from .check import render_check, run_check
 from .cli import build_parser, main
 from .common import PROG
+from .design import render_design, run_design
 from .indices import render_indices, run_indices
 from .montecarlo import ALPHA, render_montecarlo, run_montecarlo
 from .plot_k import render_plot_k, run_plot_k
@@ -38,3 +41,4 @@ __all__ = [
     'render_sweep', 'run_check', 'run_indices', 'run_montecarlo', 'run_plot_k', 'run_steady',
     'run_sweep', '_Progress',
 ]
+__all__ += ['render_design', 'run_design']

@@ -10,12 +10,12 @@ import json
 import os
 import sys
 
-from . import check, indices, montecarlo, plot_k, steady, sweep
+from . import check, design, identify, indices, montecarlo, plot_k, steady, sweep
 from .common import PROG
 from ..cli import CliError, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, Parser
 from ...protocol.record import plain
 
-COMMANDS = (check, indices, sweep, steady, montecarlo, plot_k)
+COMMANDS = (check, indices, sweep, steady, montecarlo, plot_k, design, identify)
 """The subcommand modules, in the order of the help text."""
 
 
@@ -46,7 +46,8 @@ def main(argv=None):
         args = parser.parse_args(argv)
         res, render = args.main(args)
         if args.json or args.json_top:
-            text = json.dumps(plain(res), allow_nan=False)
+            text = (res.to_json() if hasattr(res, 'to_json')
+                    else json.dumps(plain(res), allow_nan=False))
         else:
             text = render()
     except CliError as err:

@@ -104,7 +104,7 @@ def trace(A):
 
 def size(A, n):
     """Return the table value of a matrix: the scalar itself when n == 1, else its trace."""
-    return float(A[0, 0]) if n == 1 else trace(A)
+    return float(A[0][0]) if n == 1 else trace(A)
 
 
 def phi_relation(phi, phi_f, phi_t):
@@ -112,3 +112,117 @@ def phi_relation(phi, phi_f, phi_t):
     from ...core.indices import relation
     # relation() names its arguments Sigma, Sigma^f, Sigma^t; the order and logic are the same.
     return relation(phi, phi_f, phi_t).replace('Sigma', 'Phi')
+
+
+def sensor_list(text):
+    """Accept sensor ids as a list of ids and ranges, e.g. '1,3-5' (1-based, sorted, unique)."""
+    ids = set()
+    for part in text.split(','):
+        part = part.strip()
+        first, dash, last = part.partition('-')
+        try:
+            lo = int(first)
+            hi = int(last) if dash else lo
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected sensor ids such as '1,3-5', got {text!r}") from None
+        if lo < 1 or hi < lo:
+            raise argparse.ArgumentTypeError(
+                f"expected ids >= 1 and ranges 'a-b' with a <= b, got {part!r}")
+        ids.update(range(lo, hi + 1))
+    return sorted(ids)
+
+
+def check_sensors(scenario, ids, option):
+    """Refuse sensor ids the scenario does not have (None: every sensor); return the ids."""
+    if ids is None:
+        return list(range(1, scenario.N + 1))
+    bad = [i for i in ids if i > scenario.N]
+    if bad:
+        raise CliError(f'argument {option}: sensor id must be in 1..{scenario.N} '
+                       f'({scenario.name} has {scenario.N} sensors), got {bad[0]}')
+    return list(ids)
+
+
+PAIRS = ((0, 1, 'sigma_f_minus_sigma', 'Sigma^f - Sigma'),
+         (0, 2, 'sigma_t_minus_sigma', 'Sigma^t - Sigma'),
+         (1, 2, 'sigma_t_minus_sigma_f', 'Sigma^t - Sigma^f'))
+"""The differences reported beside every relation: (a, b, JSON key, text) of B - A."""
+
+
+def differences(sigma, sigma_f, sigma_t):
+    """
+    Return (relation texts, per-member difference dicts) of stacks (..., n, n).
+
+    Each difference dict maps the JSON keys of PAIRS to {'trace', 'eig_min', 'eig_max',
+    'comparable'} of B - A: how far the difference goes each way when the pair is
+    incomparable in the Loewner order, and which is larger on average.
+    """
+    import numpy as np
+
+    from ...core.relations import relation_texts
+
+    texts, diffs = relation_texts(sigma, sigma_f, sigma_t)
+    shape = np.shape(diffs[(0, 1)]['trace'])
+    columns = []
+    for a, b, key, _ in PAIRS:
+        d = diffs[(a, b)]
+        columns.append((key, np.ravel(d['trace']).tolist(), np.ravel(d['eig_min']).tolist(),
+                        np.ravel(d['eig_max']).tolist(),
+                        (np.ravel(d['verdict']) != 'incomparable').tolist()))
+    flat = [{key: {'trace': tr[m], 'eig_min': lo[m], 'eig_max': hi[m], 'comparable': ok[m]}
+             for key, tr, lo, hi, ok in columns} for m in range(int(np.prod(shape)))]
+    if not shape:
+        return texts, flat[0]
+    return texts, np.array(flat, dtype=object).reshape(shape).tolist()
+
+
+def incomparable_notes(diffs):
+    """Return text for the incomparable pairs of one difference dict ('' when none)."""
+    from .. import tables
+
+    notes = []
+    for _, _, key, text in PAIRS:
+        d = diffs[key]
+        if not d['comparable']:
+            notes.append(f"{text}: eig in [{tables.fmt(d['eig_min'])}, "
+                         f"{tables.fmt(d['eig_max'])}], Tr {tables.fmt(d['trace'])}")
+    return '; '.join(notes)
+
+
+def phi_ts_check(phi_ts):
+    """Return {'psd', 'eig_min'} of Phi^ts (the hypothesis Phi^ts >= 0 of Theorem 2)."""
+    from ...core.relations import semidefinite
+
+    psd, low = semidefinite(phi_ts)
+    return {'psd': bool(psd), 'eig_min': float(low)}
+
+
+def psd_text(check):
+    """Return 'yes' or 'no (min eig -0.033)' for a `phi_ts_check`."""
+    from .. import tables
+
+    return 'yes' if check['psd'] else f"no (min eig {tables.fmt(check['eig_min'])})"
+
+
+class paused_gc:  # noqa: N801 - used like a function: `with paused_gc():`
+    """
+    Pause Python's cyclic garbage collector while a large document is built or encoded.
+
+    Millions of new lists and dicts (none of them cyclic) otherwise trigger collection after
+    collection, each walking everything alive: that made `indices --json` several times slower.
+    """
+
+    def __enter__(self):
+        """Disable the collector, remembering whether it was on."""
+        import gc
+        self._was = gc.isenabled()
+        gc.disable()
+        return self
+
+    def __exit__(self, *exc):
+        """Re-enable it if it was on."""
+        import gc
+        if self._was:
+            gc.enable()
+        return False

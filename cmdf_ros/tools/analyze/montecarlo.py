@@ -45,7 +45,7 @@ def main(args):
     return res, lambda: render_montecarlo(res)
 
 
-def _verdict(p_t, p_f, nees_f, n):
+def _verdict(p_t, p_f, nees_f, n, problems=()):
     """Return (filter word, verdict text) of one sensor from its last-step tests."""
     def part(p, name):
         word = 'consistent' if p >= ALPHA else 'inconsistent'
@@ -61,7 +61,9 @@ def _verdict(p_t, p_f, nees_f, n):
     else:
         word = 'pessimistic'
         text += ': the filter is pessimistic (errors smaller than Sigma^f)'
-    if p_t < ALPHA:
+    if problems:
+        text += '; not to be trusted: ' + problems[0]
+    elif p_t < ALPHA:
         text += ('; Sigma^t rejected, which should happen only 1% of the time: rerun with '
                  'another seed or more runs')
     return word, text
@@ -86,7 +88,7 @@ def run_montecarlo(scenario, runs, steps, seed, progress=None):
                       'incomparable': 'mixed'}
     sensors = []
     for i in range(scenario.N):
-        word, text = _verdict(p_t[last, i], p_f[last, i], nees_f[last, i], n)
+        word, text = _verdict(p_t[last, i], p_f[last, i], nees_f[last, i], n, res.problems)
         rel = str(loewner(rec.sigma_t[last, i], rec.sigma_f[last, i]))
         sensors.append({
             'id': i + 1,
@@ -108,7 +110,13 @@ def run_montecarlo(scenario, runs, steps, seed, progress=None):
     return {'scenario': scenario.name, 'source': scenario.source, 'N': scenario.N, 'n': n,
             'L': scenario.L, 'runs': runs, 'steps': steps, 'seed': seed, 'alpha': ALPHA,
             'dof': runs * n, 'sensors': sensors,
-            'p_values': {'sigma_t': p_t, 'sigma_f': p_f}}
+            'p_values': {'sigma_t': p_t, 'sigma_f': p_f},
+            # The errors come from the error recursion (w and v only, no truth to subtract), so
+            # an unstable F does not break them; `problems` says when something is still out
+            # of the float64 range (a diverging filter).
+            'numerics': {'method': 'error recursion', 'problems': list(res.problems),
+                         'max_abs_error': float(np.abs(res.errors).max()),
+                         'in_range': not res.problems}}
 
 
 def _p_cell(p):
@@ -143,4 +151,8 @@ def render_montecarlo(res):
     lines.append('')
     lines.append('verdict:')
     lines.extend(f"  sensor {e['id']}: {e['verdict']}" for e in res['sensors'])
+    problems = res.get('numerics', {}).get('problems', [])
+    if problems:
+        lines.append('')
+        lines.append('WARNING: ' + '; '.join(problems))
     return '\n'.join(lines)

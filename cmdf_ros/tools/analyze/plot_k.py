@@ -5,8 +5,8 @@ Without a steady state the figure has no levels and a warning says why; one pane
 at most MAX_PANELS.
 """
 
-from .common import add_L, add_steps, check_sensor, load, plot_path, require_actual
-from .common import save_plot, trace, warn
+from .common import add_L, add_steps, check_sensor, check_sensors, load, plot_path
+from .common import require_actual, save_plot, sensor_list, trace, warn
 from .. import tables
 from ..cli import int_at_least, one_line
 
@@ -22,6 +22,9 @@ def add_arguments(parser):
     add_L(parser)
     parser.add_argument('--sensor', type=int_at_least(1), default=None, metavar='I',
                         help='plot only this sensor (default: every sensor)')
+    parser.add_argument('--sensors', type=sensor_list, default=None, metavar='I[,J-K]',
+                        help=f"plot these sensors, e.g. '1,3-5' (at most {MAX_PANELS} panels; "
+                             'default: every sensor)')
     parser.add_argument('--plot', type=plot_path, required=True, metavar='FILE.png',
                         help='output figure')
 
@@ -31,14 +34,23 @@ def main(args):
     scenario = load(args)
     require_actual(args, scenario, NAME)
     check_sensor(scenario, args.sensor)
+    chosen = None
+    if args.sensors is not None or args.sensor is not None:
+        chosen = sorted(set(check_sensors(scenario, args.sensors, '--sensors') if args.sensors
+                            else []) | ({args.sensor} if args.sensor is not None else set()))
     steps = args.steps if args.steps is not None else scenario.steps
-    res = run_plot_k(scenario, steps, args.sensor, args.plot)
+    res = run_plot_k(scenario, steps, chosen, args.plot)
     save_plot(lambda: plot_k(res, args.plot), args.plot)
     return res, lambda: render_plot_k(res)
 
 
 def run_plot_k(scenario, steps, sensor, path):
-    """Return the JSON-ready summary of `plot-k` (the figure is written by `plot_k`)."""
+    """
+    Return the JSON-ready summary of `plot-k` (the figure is written by `plot_k`).
+
+    `sensor` is one 1-based id, a list of them, or None (every sensor); beyond MAX_PANELS
+    the first MAX_PANELS are plotted, with a warning.
+    """
     import numpy as np
 
     from ...core.errors import NotStabilisableError
@@ -51,11 +63,15 @@ def run_plot_k(scenario, steps, sensor, path):
     except NotStabilisableError as err:
         warn(f'{scenario.source}: no steady-state levels drawn: {one_line(err)}')
         ss = None
-    ids = [sensor] if sensor is not None else list(range(1, scenario.N + 1))
+    if sensor is None:
+        ids = list(range(1, scenario.N + 1))
+    else:
+        ids = [sensor] if isinstance(sensor, int) else list(sensor)
     if len(ids) > MAX_PANELS:
         # One panel per sensor; beyond a dozen the figure is unreadable (and huge).
-        warn(f'{scenario.source}: plotting sensors 1..{MAX_PANELS} of {scenario.N}; use '
-             '--sensor I for another one')
+        warn(f'{scenario.source}: plotting {MAX_PANELS} of the {len(ids)} sensors asked for '
+             f'({ids[0]}..{ids[MAX_PANELS - 1]}); choose them with --sensors, e.g. '
+             "--sensors 1,3-5")
         ids = ids[:MAX_PANELS]
     entries = []
     for sid in ids:

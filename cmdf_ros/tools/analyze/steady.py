@@ -6,7 +6,8 @@ Without the actual covariances only the nominal steady state (Sigma^f, F_bar) is
 the keys that need Q and R_i are null in the JSON, and the text says what is missing.
 """
 
-from .common import add_L, load, trace
+from .common import add_L, differences, incomparable_notes, load, phi_ts_check, psd_text
+from .common import trace
 from .. import tables
 from ..cli import CliError, one_line
 
@@ -43,17 +44,22 @@ def run_steady(scenario):
     """Return the JSON-ready result of `steady`; raises NotStabilisableError."""
     import numpy as np
 
-    from ...core.indices import relation
+    from ...core.indices import phi_terms
     from ...core.steady import steady_state
 
     ss = steady_state(scenario)
     if not ss.has_actual:
         return _nominal_only(scenario, ss)
+    phi_ts = phi_terms(scenario).phi_ts
+    rel, diffs = differences(ss.sigma, ss.sigma_f, ss.sigma_t)
+    rel_prior, diffs_prior = differences(ss.sigma_prior, ss.sigma_f_prior, ss.sigma_t_prior)
+    radius = np.abs(np.linalg.eigvals(ss.F_bar)).max(axis=-1)
     sensors = []
     for i in range(scenario.N):
         tr_t = trace(ss.sigma_t_prior[i])
         bound = [float(v) for v in ss.trace_bound[i]]
         printed = [float(v) for v in ss.trace_bound_printed[i]]
+        check = phi_ts_check(phi_ts[i])
         sensors.append({
             'id': i + 1,
             'sigma_prior': ss.sigma_prior[i], 'sigma_f_prior': ss.sigma_f_prior[i],
@@ -66,14 +72,17 @@ def run_steady(scenario):
                       'sigma_t': trace(ss.sigma_t[i])},
             'rho': float(ss.rho[i]), 'trace_bound': bound,
             'bound_holds': _contains(bound, tr_t),
+            # The width of the corrected interval next to what it brackets: the actual gap
+            # Tr(Sigma^t prior) - Tr(Sigma^f prior), which lies within +-rho.
+            'bound_width': bound[1] - bound[0], 'trace_gap': float(ss.trace_gap[i]),
             'rho_printed': float(ss.rho_printed[i]), 'trace_bound_printed': printed,
             'printed_bound_empty': bool(ss.rho_printed[i] < 0),
             'printed_bound_holds': _contains(printed, tr_t),
-            'relation': relation(ss.sigma[i], ss.sigma_f[i], ss.sigma_t[i]),
-            'relation_prior': relation(ss.sigma_prior[i], ss.sigma_f_prior[i],
-                                       ss.sigma_t_prior[i]),
+            'relation': rel[i], 'relation_prior': rel_prior[i],
+            'differences': diffs[i], 'differences_prior': diffs_prior[i],
+            'phi_ts_psd': check['psd'], 'phi_ts_eig_min': check['eig_min'],
             'F_bar': ss.F_bar[i],
-            'spectral_radius_F_bar': float(max(abs(np.linalg.eigvals(ss.F_bar[i])))),
+            'spectral_radius_F_bar': float(radius[i]),
             'P': ss.P[i],
         })
     return {'scenario': scenario.name, 'source': scenario.source, 'N': scenario.N,
@@ -81,8 +90,9 @@ def run_steady(scenario):
 
 
 _NEED_ACTUAL = ('sigma_prior', 'sigma_t_prior', 'sigma', 'sigma_t', 'rho', 'trace_bound',
-                'bound_holds', 'rho_printed', 'trace_bound_printed', 'printed_bound_empty',
-                'printed_bound_holds', 'relation', 'relation_prior')
+                'bound_holds', 'bound_width', 'trace_gap', 'differences', 'differences_prior',
+                'phi_ts_psd', 'phi_ts_eig_min', 'rho_printed', 'trace_bound_printed',
+                'printed_bound_empty', 'printed_bound_holds', 'relation', 'relation_prior')
 
 
 def _nominal_only(scenario, ss):
@@ -135,16 +145,26 @@ def render_steady(res):
             printed += ' empty'
         rows.append([e['id'], e['trace']['sigma_prior'], e['trace']['sigma_f_prior'],
                      e['trace']['sigma_t_prior'], printed, e['printed_bound_holds'],
-                     _interval(e['trace_bound']), e['bound_holds']])
+                     _interval(e['trace_bound']), e['bound_holds'], e['bound_width'],
+                     e['trace_gap']])
     lines.append(tables.table(
         ['sensor', tr + 'Sigma', tr + 'Sigma^f', tr + 'Sigma^t', 'printed bound', 'holds',
-         'corrected bound', 'holds'], rows))
+         'corrected bound', 'holds', 'width', 'gap St-Sf'], rows))
+    lines.append('(width: of the corrected interval, 2 rho unless clipped at 0; gap: '
+                 'Tr(Sigma^t prior) - Tr(Sigma^f prior), which the bound puts within +-rho)')
     lines.append('')
     lines.append('posteriors (k|k):')
     rows = [[e['id'], e['trace']['sigma'], e['trace']['sigma_f'], e['trace']['sigma_t'],
-             e['spectral_radius_F_bar'], e['relation']] for e in res['sensors']]
+             e['spectral_radius_F_bar'],
+             psd_text({'psd': e['phi_ts_psd'], 'eig_min': e['phi_ts_eig_min']}),
+             e['relation']] for e in res['sensors']]
     lines.append(tables.table(['sensor', tr + 'Sigma', tr + 'Sigma^f', tr + 'Sigma^t',
-                               'spec. radius F_bar', 'relation'], rows))
+                               'spec. radius F_bar', 'Phi^ts >= 0', 'relation'], rows))
+    notes = [(e['id'], incomparable_notes(e['differences'])) for e in res['sensors']]
+    notes = [f'  sensor {i}: {text}' for i, text in notes if text]
+    if notes:
+        lines.append('incomparable pairs (extreme eigenvalues and trace of the difference):')
+        lines.extend(notes)
     if n == 1:
         lines.append('(n = 1: traces are the values)')
     failed = [e['id'] for e in res['sensors'] if not e['printed_bound_holds']]

@@ -6,8 +6,9 @@ L, as in Cases 1-4 of Section VI; the `regimes` lines group consecutive L with t
 relations.
 """
 
-from .common import check_sensor, load, phi_relation, plot_path, require_actual, save_plot
-from .common import size, trace, trace_prefix
+from .common import check_sensor, differences, incomparable_notes, load, phi_relation
+from .common import phi_ts_check, plot_path, psd_text, require_actual, save_plot, size, trace
+from .common import trace_prefix
 from .. import tables
 from ..cli import int_at_least
 
@@ -44,7 +45,7 @@ _SWEEP_NAMES = ('sigma', 'sigma_f', 'sigma_t', 'phi', 'phi_f', 'phi_t', 'phi_ts'
 
 def run_sweep(scenario, sensor, L_max):
     """Return the JSON-ready result of `sweep-L` for one sensor (1-based id)."""
-    from ...core.indices import one_step, relation
+    from ...core.indices import one_step
 
     i = sensor - 1
     rows = []
@@ -57,12 +58,27 @@ def run_sweep(scenario, sensor, L_max):
         row = {'L': L}
         row.update(mats)
         row['trace'] = {name: trace(mats[name]) for name in _SWEEP_NAMES}
-        row['relation'] = relation(mats['sigma'], mats['sigma_f'], mats['sigma_t'])
+        row['relation'], row['differences'] = differences(mats['sigma'], mats['sigma_f'],
+                                                          mats['sigma_t'])
         row['phi_relation'] = phi_relation(mats['phi'], mats['phi_f'], mats['phi_t'])
+        check = phi_ts_check(mats['phi_ts'])
+        row['phi_ts_psd'], row['phi_ts_eig_min'] = check['psd'], check['eig_min']
         rows.append(row)
     return {'scenario': scenario.name, 'source': scenario.source, 'N': scenario.N,
             'n': scenario.n, 'sensor': sensor, 'L_max': L_max, 'P_prev': scenario.P0,
-            'rows': rows}
+            'rows': rows, 'phi_ts_not_psd': _spans([r['L'] for r in rows
+                                                    if not r['phi_ts_psd']])}
+
+
+def _spans(values):
+    """Return consecutive runs of integers as [[first, last], ...]."""
+    out = []
+    for v in values:
+        if out and v == out[-1][1] + 1:
+            out[-1][1] = v
+        else:
+            out.append([v, v])
+    return out
 
 
 def _regimes(rows):
@@ -82,15 +98,29 @@ def render_sweep(res):
     n = res['n']
     tr = trace_prefix(n)
     heads = ['L'] + [tr + x for x in ('Sigma', 'Sigma^f', 'Sigma^t', 'Phi', 'Phi^f', 'Phi^t',
-                                      'Phi^ts', 'R^ts')] + ['relation']
-    rows = [[r['L']] + [size(r[name], n) for name in _SWEEP_NAMES] + [r['relation']]
-            for r in res['rows']]
+                                      'Phi^ts', 'R^ts')] + ['Phi^ts >= 0', 'relation']
+    rows = [[r['L']] + [size(r[name], n) for name in _SWEEP_NAMES]
+            + [psd_text({'psd': r['phi_ts_psd'], 'eig_min': r['phi_ts_eig_min']}),
+               r['relation']] for r in res['rows']]
     lines = [f"{res['scenario']}, sensor {res['sensor']}: one-step indices (Assumption 1: all "
              f'three equal to P0 at k-1) against L', '', tables.table(heads, rows), '',
              'regimes:']
     for first, last, rel, phi_rel in _regimes(res['rows']):
         span = f'L = {first}' if first == last else f'L = {first}..{last}'
         lines.append(f'  {span}: {rel}; {phi_rel}')
+    spans = res.get('phi_ts_not_psd', [])
+    if spans:
+        worst = min((r for r in res['rows'] if not r['phi_ts_psd']),
+                    key=lambda r: r['phi_ts_eig_min'])
+        text = ', '.join(f'{a}' if a == b else f'{a}..{b}' for a, b in spans)
+        lines.append(f"Phi^ts is not >= 0 (Theorem 2 does not apply) at L = {text}; "
+                     f"smallest eigenvalue {tables.fmt(worst['phi_ts_eig_min'])} at "
+                     f"L = {worst['L']}")
+    notes = [f"  L = {r['L']}: {incomparable_notes(r['differences'])}" for r in res['rows']
+             if incomparable_notes(r['differences'])]
+    if notes:
+        lines.append('incomparable pairs (extreme eigenvalues and trace of the difference):')
+        lines.extend(notes)
     return '\n'.join(lines)
 
 
