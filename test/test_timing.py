@@ -124,9 +124,9 @@ def test_real_time_network_from_an_independent_publisher(tmp_path):
             if est['y'] is None:
                 # Missing only when no reader had matched yet (nobody waits for a driver, so
                 # discovery may end after the start), or late for its step on a starved
-                # machine, which the sensor then counted.
-                assert not sent['matched'] or est['counters']['late'] > 0, (k - k0, i)
-                late.append((k - k0, i))
+                # machine: then the sensor counts it (checked below, on its last counters:
+                # the callback may run after this step's estimate went out).
+                late.append((k - k0, i, sent['matched']))
                 row.append(None)
                 continue
             assert est['y'] == sent['y'], (k - k0, i, est['y'], sent['y'])
@@ -136,7 +136,14 @@ def test_real_time_network_from_an_independent_publisher(tmp_path):
         ys.append(row)
         # The monitor wrote each step within one period of its window closing.
         assert r['stamp'] - timing.end(k) < PERIOD, (k - k0, r['stamp'] - timing.end(k))
-    assert len(late) <= 2 * scenario.N, f'measurements not used: {late}'
+    matched_missing = [x for x in late if x[2]]
+    assert len(matched_missing) <= 2 * scenario.N, f'measurements not used: {late}'
+    # The sensors wait for their drivers at the start: hardly any window is lost to discovery.
+    assert len(late) - len(matched_missing) <= 2 * scenario.N, f'lost to discovery: {late}'
+    for i in range(1, scenario.N + 1):
+        counted = records[-1]['estimates'][str(i)]['counters']['late']
+        missed = [x for x in late if x[1] == i and x[2]]
+        assert len(missed) <= counted, (i, missed, counted)
     # Windows without a measurement: each of sensor 2's 4th and 3's 7th steps, at least, and
     # the sensors count them themselves.
     empty = sum(y is None for row in ys for y in row)

@@ -56,6 +56,9 @@ class SensorParams(common.NodeParams):
         0.005, 'Timing mode: seconds after a step window closes before the step starts (the '
                'allowance for the driver\'s transport delay); measurements arriving later are '
                'counted late.', common.at_least(0.0))
+    wait_for_input: bool = param(
+        True, 'Timing mode: the start barrier also waits for a publisher on the input topic '
+              '(the driver); false = start without it (its steps run without measurements).')
     input_reliable: bool = param(
         False, 'Timing mode: read the driver topic reliably (nothing lost; matches only a '
                'reliable driver) instead of best effort (matches any driver).')
@@ -187,6 +190,9 @@ class SensorNode(common.CmdfNode):
         # Wait for the monitor's flag too when it is expected: estimates sent before it
         # listens would be lost (its reader may match later than the neighbours' do).
         monitor = _estimate_readers(self.cfg.estimate_subscribers, self.timing) > 0
+        if self.cfg.wait_for_input:
+            self.barrier.expect(f'{inp.topic} (the driver)', self.timed.sub.get_publisher_count,
+                                1)
         self.start_flags = StartFlags(self, self.timing, scenario.N, i, self._on_decided,
                                       monitor=monitor, on_ready=self._on_ready)
         if scenario.output is not None:
