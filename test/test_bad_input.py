@@ -100,8 +100,11 @@ def test_injected_bad_traffic_changes_no_estimate(tmp_path):
         assert c['rounds'] == steps * scenario.L
     print(f'injected {report["total"]} messages ({len(report["kinds"])} kinds) in '
           f'{seconds:.1f} s; counted by the sensors: {totals}')
-    for name, total in totals.items():
-        assert total > 0, (name, totals, report)
+    # A replay is a duplicate only if it reaches a sensor still collecting that round, and
+    # stale otherwise: which one is a race (under load, always stale), so the network test
+    # asks only that replays and stale steps were counted; test_protocol counts duplicates.
+    for name in ('malformed', 'foreign', 'stale'):
+        assert totals[name] > 0, (name, totals, report)
 
 
 # Broken scenarios and parameters ------------------------------------------------------------
