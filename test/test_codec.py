@@ -485,6 +485,7 @@ def test_docstring_and_headers_follow_the_declarations():
         'estimate': ('step', 'sender', 'stamp'),
         'indices': ('step', 'sender'),
         'steady': ('sensors', 'n', 'available'),
+        'identified': ('sensors', 'n', 'available', 'step', 'steps_used', 'lags'),
         'ready': ('role', 'sender', 'ready_step', 'started'),
     }
     for name, layout in codec.LAYOUTS.items():

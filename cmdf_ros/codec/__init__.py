@@ -32,6 +32,9 @@ indices       header: 2, sigma, sigma_f, sigma_t: n x n each,   step >= 1, sende
 steady        header: 3, sigma_prior, sigma, sigma_f_prior,     sensors = N, n, available 0..1
               sigma_f, sigma_t_prior, sigma_t: N x n x n each,
               trace_bound: N x 2
+identified    header: 6, Q: 3 x n x n, sigma_f,                 sensors = N, n, available 0..1,
+              sigma_t: N x n x n each, trace_sigma_t: N x 3,    step >= 0, steps_used >= 0,
+              R1: 3 x m_1 x m_1, ..., RN: 3 x m_N x m_N         lags >= 0
 ready         header: 4                                         role 1..2, sender 0..N,
                                                                 ready_step >= 0, started >= 0
 ============  ================================================  ==================================
@@ -62,6 +65,10 @@ ready         header: 4                                         role 1..2, sende
   against the analytic Sigma^t, and the diagnostic level (0 OK, 1 WARN, 2 ERROR).
 - ``steady.available`` is 0 when no steady state exists (then every segment after the
   header is empty).
+- ``identified`` (latched ``monitor/identified``) is the monitor's online identification
+  of Q and every R_i from the innovations (protocol.datacheck): ``Q`` and ``R<i>`` are
+  (estimate, 95% lower, 95% upper), ``trace_sigma_t`` per sensor (value, lower, upper),
+  ``step`` the step it was made at, ``available`` 0 before the first (segments empty).
 - ``ready.role`` is 1 for a sensor (sender = its id), 2 for the monitor (sender = 0).
 - ``ready.ready_step`` is the earliest step the sender could start at in a time-triggered
   network (0 otherwise); ``ready.started`` is the step the network started at as the sender
@@ -109,6 +116,7 @@ from .messages import Consensus
 from .messages import ConsensusCodec
 from .messages import decode_ready
 from .messages import encode_ready
+from .messages import IdentifiedCodec
 from .messages import Indices
 from .messages import IndicesCodec
 from .messages import Measurement
@@ -146,9 +154,10 @@ __all__ = [
     'build_input', 'check_input', 'check_inputs', 'CodecError', 'Consensus', 'ConsensusCodec',
     'COUNTER_NAMES', 'decode_ready', 'describe', 'encode_ready', 'ERROR', 'Estimate',
     'EstimateCodec', 'Extractor', 'FAULT_COUNTERS', 'Field', 'HEADERS', 'HEALTH_BITS',
-    'health_bits', 'HEALTH_CODES', 'health_text', 'identify', 'Indices', 'IndicesCodec', 'labels',
-    'Layout', 'layout_table', 'LAYOUTS', 'LEVEL_NAMES', 'Measurement', 'MeasurementCodec',
-    'message_class', 'odometry', 'odometry_values', 'OK', 'Ready', 'ROLE_MONITOR', 'ROLE_SENSOR',
-    'seconds_to_time', 'Segment', 'split', 'split_seconds', 'STATS_NAMES', 'STEADY_KEYS',
-    'SteadyCodec', 'time_to_seconds', 'Truth', 'TruthCodec', 'UNKNOWN_VARIANCE', 'WARN', 'Wire',
+    'health_bits', 'HEALTH_CODES', 'health_text', 'identify', 'IdentifiedCodec', 'Indices',
+    'IndicesCodec', 'labels', 'Layout', 'layout_table', 'LAYOUTS', 'LEVEL_NAMES', 'Measurement',
+    'MeasurementCodec', 'message_class', 'odometry', 'odometry_values', 'OK', 'Ready',
+    'ROLE_MONITOR', 'ROLE_SENSOR', 'seconds_to_time', 'Segment', 'split', 'split_seconds',
+    'STATS_NAMES', 'STEADY_KEYS', 'SteadyCodec', 'time_to_seconds', 'Truth', 'TruthCodec',
+    'UNKNOWN_VARIANCE', 'WARN', 'Wire',
 ]

@@ -151,11 +151,19 @@ STEADY = Layout('steady', (_SENSORS, Field('n', 'n', 'n'), Field('available', 0,
     *(Segment(key, ('N', 'n', 'n')) for key in STEADY_KEYS),
     Segment('trace_bound', ('N', 2)),
 ))
+IDENTIFIED = Layout('identified', (_SENSORS, Field('n', 'n', 'n'), Field('available', 0, 1),
+                                   Field('step', 0), Field('steps_used', 0), Field('lags', 0)), (
+    Segment('Q', (3, 'n', 'n')),
+    Segment('sigma_f', ('N', 'n', 'n')),
+    Segment('sigma_t', ('N', 'n', 'n')),
+    Segment('trace_sigma_t', ('N', 3)),
+    Segment('R', (3, 'm_i', 'm_i'), each=True),
+))
 READY = Layout('ready', (Field('role', ROLE_SENSOR, ROLE_MONITOR), Field('sender', 0, 'N'),
                          Field('ready_step', 0), Field('started', 0)), ())
 
 LAYOUTS = {lay.name: lay for lay in (CONSENSUS, MEASUREMENT, TRUTH, ESTIMATE, INDICES, STEADY,
-                                     READY)}
+                                     IDENTIFIED, READY)}
 """Every layout, by name."""
 
 HEADERS = {name: tuple(f.name for f in lay.header) for name, lay in LAYOUTS.items()}
@@ -197,12 +205,14 @@ def describe(msg):
     # A header field pinned to a size ('n = n') gives that size to shape the segments.
     sizes = {f.lo: out[f.name] for f in lay.header if f.lo == f.hi and isinstance(f.lo, str)}
     for lab, seg in segments.items():
-        spec = _DECLARED[name].get(lab)
+        spec = _DECLARED[name].get(lab) or _DECLARED[name].get(lab.rstrip('0123456789'))
         if spec is not None and spec.names:
             out[lab] = {key: spec.kind(v) for key, v in zip(spec.names, seg)}
         elif spec is not None and len(spec.shape) == 3 and seg.size:
-            # A stack of matrices: split() only cuts rows.
-            rows, cols = (sizes.get(a, a) for a in spec.shape[1:])
+            # A stack of matrices: split() only cuts rows. A per-sensor size (m_i) is the
+            # segment's stride, its last axis.
+            local = {**sizes, spec.shape[-1]: seg.shape[-1]}
+            rows, cols = (local.get(a, a) for a in spec.shape[1:])
             out[lab] = seg.reshape(-1, rows, cols).tolist()
         else:
             out[lab] = seg.tolist()
@@ -211,7 +221,9 @@ def describe(msg):
 
 def _shape_text(seg):
     if seg.each:
-        return f'{seg.label}1: m_1, ..., {seg.label}N: m_N'
+        first, last = (' x '.join(str(a).replace('_i', j) for a in seg.shape)
+                       for j in ('_1', '_N'))
+        return f'{seg.label}1: {first}, ..., {seg.label}N: {last}'
     return ' x '.join(str(a) for a in seg.shape)
 
 

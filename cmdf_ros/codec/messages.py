@@ -8,6 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .layouts import CONSENSUS
+from .layouts import IDENTIFIED
 from .layouts import INDICES
 from .layouts import MEASUREMENT
 from .layouts import READY
@@ -239,6 +240,57 @@ class SteadyCodec:
         _finite(data[w.body], self.name, 'matrices', None)
         seg = w.view(data)
         return {s.label: seg[s.label].copy() for s in STEADY.segments}
+
+
+# Online identification ----------------------------------------------------------------------
+
+class IdentifiedCodec:
+    """
+    Pack and unpack the latched ``identified`` message of the monitor.
+
+    Q and every R_i come as (3, ., .): the estimate, then the lower and upper ends of its 95%
+    interval; trace_sigma_t per sensor as (value, lower, upper). `available` 0: none yet (or
+    refused; /diagnostics says why), every segment empty.
+    """
+
+    name = 'identified'
+
+    def __init__(self, n, ms):
+        """Prebuild both layouts, for state size n and the sensors' measurement sizes."""
+        self.n, self.ms = int(n), tuple(int(m) for m in ms)
+        self.N = len(self.ms)
+        self._wires = (IDENTIFIED.resolve(n=self.n, ms=self.ms, empty=True),
+                       IDENTIFIED.resolve(n=self.n, ms=self.ms))
+
+    def encode(self, k=0, result=None):
+        """Return the message of a core.identify `Identification` at step k, or 'none yet'."""
+        if result is None:
+            return self._wires[0].message((self.N, self.n, 0, k, 0, 0))
+        r = result
+        tr = np.trace(r.sigma_t, axis1=1, axis2=2)
+        return self._wires[1].message(
+            (self.N, self.n, 1, k, r.steps_used, r.lags), (r.Q, *r.Q_ci95), r.sigma_f,
+            r.sigma_t, np.column_stack([tr, r.sigma_t_trace_ci95]),
+            *((R, *ci) for R, ci in zip(r.R, r.R_ci95)))
+
+    def decode(self, msg):
+        """Return None (none yet) or {'step', 'steps_used', 'lags', segment label: array}."""
+        if isinstance(msg, bytes):
+            msg = _deserialize(msg, self.name, None)
+        dims, size = msg.layout.dim, len(IDENTIFIED.header)
+        if not dims or dims[0].label != 'header' or dims[0].size != size or len(msg.data) < size:
+            raise CodecError(self.name, 'header', f'missing or not {size} values')
+        i, f = next((i, f) for i, f in enumerate(IDENTIFIED.header) if f.name == 'available')
+        available = _integer(msg.data[i], self.name, f'header.{f.name}', None, f.lo, f.hi)
+        w = self._wires[available]
+        data = w.data(msg, None)
+        _, _, _, step, used, lags = w.header(data)
+        if not available:
+            return None
+        _finite(data[w.body], self.name, 'matrices', None)
+        out = {key: value.copy() for key, value in w.view(data).items() if key != 'header'}
+        out.update(step=step, steps_used=used, lags=lags)
+        return out
 
 
 # Ready flag ---------------------------------------------------------------------------------

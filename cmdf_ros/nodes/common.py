@@ -61,6 +61,7 @@ TRUTH_TOPIC = 'truth'
 READY_TOPIC = 'ready'
 INDICES_TOPIC = 'monitor/indices'
 STEADY_TOPIC = 'monitor/steady'
+IDENTIFIED_TOPIC = 'monitor/identified'
 DIAGNOSTICS_TOPIC = '/diagnostics'
 
 BARRIER_PERIOD = 0.02

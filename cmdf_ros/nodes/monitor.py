@@ -10,49 +10,28 @@ seconds, at once when a sensor gets worse, and at the end (OK; WARN when overcon
 degraded; ERROR when silent, inconsistent or numerically unhealthy; STALE before the first
 step), and, with ``record`` set, one JSON line per step (protocol.record). The steady states
 and trace bounds of core.steady go out once on the latched ``monitor/steady``.
+
+From the innovations alone (no truth, no actual covariances; protocol.datacheck) it checks
+every ``consistency_window`` steps whether each sensor's innovations agree with its nominal
+covariances (WARN, saying which way, after ``consistency_confirm`` windows in a row) and, with
+``identify_every`` > 0, identifies Q and every R_i every that many steps: latched on
+``monitor/identified`` and summarised as the ``.../cmdf/identification`` status.
 """
 
-from dataclasses import dataclass
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from diagnostic_msgs.msg import DiagnosticStatus
-from diagnostic_msgs.msg import KeyValue
-import numpy as np
 from std_msgs.msg import Float64MultiArray
 
 from . import common
-from .common import param
+from . import diagnostics
+from .monitor_params import MonitorParams
 from .. import codec
 from ..core.errors import NotStabilisableError
 from ..core.steady import steady_state
+from ..protocol.datacheck import DataCheck
 from ..protocol.monitoring import MonitorCore
 from ..protocol.record import RecordWriter
-
-_LEVEL_BYTES = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR)
-
-
-@dataclass(frozen=True)
-class MonitorParams(common.NodeParams):
-    """The monitor's parameters, read once at start."""
-
-    consensus_rounds: int = param(-1, 'Consensus rounds L of the sensors; -1 = the scenario '
-                                  'value.', common.at_least(-1))
-    record: str = param('', 'JSON Lines file to write, one line per step; empty = none.')
-    sigma_f_rtol: float = param(
-        1e-6, 'Relative Frobenius mismatch between reported and analytic Sigma^f above which '
-              'a sensor is inconsistent.', common.at_least(0.0))
-    silence_timeout: float = param(
-        5.0, 'Seconds a step may wait for a sensor before the sensor counts as silent.',
-        common.at_least(0.0))
-    fault_hold: float = param(
-        10.0, 'Seconds a sensor stays WARN (degraded) after its fault counters last moved; '
-              '0 = for the rest of the run.', common.at_least(0.0))
-    diagnostics_period: float = param(1.0, 'Seconds between two /diagnostics messages.',
-                                      common.at_least(0.01))
-    indices_subscribers: int = param(
-        0, 'Subscribers monitor/indices must have matched before the monitor reports ready '
-           '(lets a test or recorder see step 1).', common.at_least(0))
 
 
 class MonitorNode(common.CmdfNode):
@@ -73,11 +52,16 @@ class MonitorNode(common.CmdfNode):
             except OSError as err:
                 raise common.ParamError('record', f'cannot write {cfg.record}: '
                                         f'{err.strerror or err}') from None
+        check = None
+        if cfg.consistency_window or cfg.identify_every:
+            check = DataCheck(scenario, cfg.consistency_window, cfg.consistency_confirm,
+                              cfg.identify_every, cfg.identify_lags, cfg.identify_Q_structure,
+                              cfg.identify_R_structure, cfg.identify_history, log=self._log)
         self.core = MonitorCore(
             scenario, self.steps, sigma_f_rtol=cfg.sigma_f_rtol,
             silence_timeout=cfg.silence_timeout, grace=cfg.round_deadline / 4,
             fault_hold=cfg.fault_hold, record=self._record is not None, source=cfg.scenario,
-            log=self._log, truth=scenario.timing is None)
+            log=self._log, truth=scenario.timing is None, check=check)
         self._truth = codec.TruthCodec(n, [s.m for s in scenario.sensors])
         self._estimates = {s.id: codec.EstimateCodec(n, N, s.m) for s in scenario.sensors}
         self._indices = codec.IndicesCodec(n, N)
@@ -85,6 +69,10 @@ class MonitorNode(common.CmdfNode):
         self.pub_indices = self.create_publisher(Float64MultiArray, common.INDICES_TOPIC, qos)
         self.pub_steady = self.create_publisher(Float64MultiArray, common.STEADY_TOPIC,
                                                 common.LATCHED)
+        self._identified = codec.IdentifiedCodec(n, [s.m for s in scenario.sensors])
+        self.pub_identified = self.create_publisher(Float64MultiArray, common.IDENTIFIED_TOPIC,
+                                                    common.LATCHED)
+        self.pub_identified.publish(self._identified.encode())
         self.pub_diag = self.create_publisher(DiagnosticArray, common.DIAGNOSTICS_TOPIC,
                                               common.DIAGNOSTICS_QOS)
         self.pub_ready = self.create_publisher(Float64MultiArray, common.READY_TOPIC,
@@ -191,24 +179,28 @@ class MonitorNode(common.CmdfNode):
                         {name: v[a] for name, v in res.stats.items()}))
             if self._record is not None:
                 self._record.write(res.row)
+            if res.identified is not None:
+                self._on_identified(res.identified)
             if res.worse and not self.done.done():
                 # A sensor got worse (e.g. went silent): say so now, not at the next period.
                 self._publish_diagnostics()
         if results and self.core.finished:
             self._finish()
 
+    def _on_identified(self, found):
+        if found.result is None:
+            self.get_logger().warning(found.summary(self.core.ids), throttle_duration_sec=30.0)
+            return
+        self.pub_identified.publish(self._identified.encode(found.k, found.result))
+        self.get_logger().info(f'identified: {found.summary(self.core.ids)}')
+
     def _publish_diagnostics(self):
-        out = DiagnosticArray()
-        out.header.stamp = self.get_clock().now().to_msg()
         # /diagnostics is global: the namespace tells two networks of one domain apart.
         prefix = '/'.join(p for p in (self.get_namespace().strip('/'), 'cmdf') if p)
-        for st in self.core.statuses(time.monotonic(), self.started):
-            level = DiagnosticStatus.STALE if st.level is None else _LEVEL_BYTES[st.level]
-            out.status.append(DiagnosticStatus(
-                level=level, name=f'{prefix}/sensor_{st.id}', message=st.message,
-                hardware_id=f'sensor_{st.id}',
-                values=[KeyValue(key=key, value=_text(v)) for key, v in st.values.items()]))
-        self.pub_diag.publish(out)
+        self.pub_diag.publish(diagnostics.array(
+            self.get_clock().now().to_msg(), prefix,
+            self.core.statuses(time.monotonic(), self.started),
+            self.core.check.status() if self.core.check else None))
 
     def _finish(self):
         self._publish_diagnostics()
@@ -228,13 +220,6 @@ class MonitorNode(common.CmdfNode):
         """Close the record file (it is flushed after every line) and destroy the node."""
         self._close_record()
         return super().destroy_node()
-
-
-def _text(value):
-    """Format a diagnostic value: integers as such, floats with 6 significant digits."""
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    return f'{float(value):.6g}'
 
 
 def main(args=None):

@@ -42,11 +42,13 @@ class MonitorCore:
     (the evidence rule); ``silence_timeout`` the fallback for a step missing a sensor without
     such evidence. ``record`` makes every `StepResult` carry its record row (``source`` is the
     scenario file named in it). ``log(level, text)`` receives 'info' and 'warning' lines.
+    ``check`` is a protocol.datacheck.DataCheck (or None): the truth-free verdicts and the
+    online identification, from the innovations of every handed-out step.
     """
 
     def __init__(self, scenario, steps=0, *, sigma_f_rtol=1e-6, silence_timeout=5.0,
                  grace=1.25, fault_hold=10.0, record=False, source='', log=None,
-                 wall=time.time, truth=True):
+                 wall=time.time, truth=True, check=None):
         """Start before step 1, every index at P0."""
         self.scenario = scenario
         self.N, self.n, self.L = scenario.N, scenario.n, scenario.L
@@ -77,6 +79,7 @@ class MonitorCore:
         self._begun = bool(truth)
         self._first_row = True
         self.stats = ErrorStats(self.N, self.n)
+        self.check = check
         self.k = 0
         self.finished = False
 
@@ -300,6 +303,7 @@ class MonitorCore:
                 xs = np.stack([ests[i].x for i in present])
                 sq[idx] = self.stats.add(idx, truth.x - xs, reported,
                                          None if sigma_t is None else sigma_t[idx])
+        verdicts, found = self.check.add(k, ests) if self.check else ({}, None)
         levels = np.zeros(self.N, dtype=int)
         worse = False
         for i in self.ids:
@@ -325,11 +329,15 @@ class MonitorCore:
             health = {i: s.health for i, s in self.sensors.items() if s.health}
             mats = {key: new.get(key) for key in INDEX_KEYS}
             row = record.step_row(k, self._wall(), truth, ests, mats, stats, health, caught)
+            if verdicts:
+                row['consistency'] = record.verdict_row(verdicts)
+            if found is not None:
+                row['identified'] = record.identified_row(found, self.ids)
             if self._first_row:
                 self._first_row = False
                 row['run'] = {'scenario': self.source, 'name': self.scenario.name,
                               'N': self.N, 'n': self.n, 'L': self.L, 'steps': self.steps}
-        return StepResult(k, sigma, sigma_f, sigma_t, stats, present, row, worse)
+        return StepResult(k, sigma, sigma_f, sigma_t, stats, present, row, worse, found)
 
     # Diagnostics --------------------------------------------------------------------------
 
@@ -342,7 +350,8 @@ class MonitorCore:
     def _verdict(self, s, now, relation=''):
         return verdict(silent=s.silent, sigma_f_error=s.sigma_f_rel_err,
                        sigma_f_rtol=self.sigma_f_rtol, overconfident=s.overconfident,
-                       faults=self.recent_faults(s, now), relation=relation, health=s.health)
+                       faults=self.recent_faults(s, now), relation=relation, health=s.health,
+                       consistency=self.check.warning(s.id) if self.check else '')
 
     def statuses(self, now, started=True):
         """Return every sensor's `Status` for /diagnostics, and note the levels published."""
@@ -368,5 +377,10 @@ class MonitorCore:
             for key, mat in zip(INDEX_KEYS, s.indices or (None,) * 3):
                 values[f'trace_{key}'] = float('nan') if mat is None else float(np.trace(mat))
             values.update(s.counters)
+            v = self.check.verdicts.get(i) if self.check else None
+            if v is not None:
+                values.update(nis_window=v.nis, nis_expected=v.nis_expected, p_nis=v.p_nis,
+                              p_autocorr=v.p_autocorr,
+                              windows_rejected=self.check.rejections[i])
             out.append(Status(i, level, message, values))
         return out

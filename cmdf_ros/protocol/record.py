@@ -90,6 +90,32 @@ def step_row(k, stamp, truth, estimates, indices, stats, health=None, late=None)
     return row
 
 
+def verdict_row(verdicts):
+    """Return {id: verdict} of the consistency windows that ended at a step (core.consistency)."""
+    return {str(i): plain({'finding': v.finding, 'window': v.window, 'nis': v.nis,
+                           'nis_expected': v.nis_expected, 'nis_bounds': v.nis_bounds,
+                           'p_nis': v.p_nis, 'autocorr': v.autocorr,
+                           'autocorr_expected': v.autocorr_expected,
+                           'p_autocorr': v.p_autocorr, 'text': v.text})
+            for i, v in sorted(verdicts.items())}
+
+
+def identified_row(found, ids):
+    """Return an online identification (protocol.datacheck.Identified) as its record entry."""
+    r = found.result
+    if r is None:
+        return {'k': found.k, 'refused': found.refused}
+    keys = [str(i) for i in ids]
+    return plain({
+        'k': found.k, 'steps_used': r.steps_used, 'lags': r.lags, 'burn_in': r.burn_in,
+        'Q_structure': r.Q_structure, 'R_structure': r.R_structure, 'Q': r.Q,
+        'R': dict(zip(keys, r.R)), 'Q_ci95': {'lower': r.Q_ci95[0], 'upper': r.Q_ci95[1]},
+        'R_ci95': {i: {'lower': c[0], 'upper': c[1]} for i, c in zip(keys, r.R_ci95)},
+        'sigma_t': dict(zip(keys, r.sigma_t)), 'sigma_f': dict(zip(keys, r.sigma_f)),
+        'sigma_t_trace_ci95': dict(zip(keys, r.sigma_t_trace_ci95)),
+        'interval_method': f'batch means over {r.blocks} blocks'})
+
+
 def read_record(path):
     """Return every line of a record file as a dict, in order."""
     with open(path, encoding='utf-8') as f:

@@ -101,15 +101,16 @@ class RateMeter:
 
 
 def verdict(*, silent='', sigma_f_error=None, sigma_f_rtol=0.0, overconfident=False,
-            faults=None, relation='', health=''):
+            faults=None, relation='', health='', consistency=''):
     """
     Return (level, message) of one sensor for /diagnostics.
 
     ERROR when `silent` (the reason it counts as silent), numerically unhealthy (`health`:
     the problems found in its covariance or its indices) or when its reported Sigma^f
     differs from the analytic one by more than `sigma_f_rtol` (a consensus fault); WARN when
-    degraded (`faults`: protocol fault counters not zero) or overconfident (Sigma^t is not
-    <= Sigma^f; `relation` says how they compare); else OK.
+    degraded (`faults`: protocol fault counters not zero), overconfident (Sigma^t is not
+    <= Sigma^f; `relation` says how they compare) or when its innovations contradict the
+    nominal covariances (`consistency`: which way, from protocol.datacheck); else OK.
     """
     if silent:
         return ERROR, f'silent: {silent}'
@@ -123,6 +124,8 @@ def verdict(*, silent='', sigma_f_error=None, sigma_f_rtol=0.0, overconfident=Fa
         return WARN, f'degraded: {shown}'
     if overconfident:
         return WARN, f'overconfident: Sigma^t is not <= Sigma^f ({relation})'
+    if consistency:
+        return WARN, consistency
     return OK, f'ok ({relation})' if relation else 'ok'
 
 
@@ -165,6 +168,7 @@ class StepResult:
     present: tuple                  # ids that reported the step
     row: dict = None                # the record line, when recording
     worse: bool = False             # some sensor's level rose: publish /diagnostics now
+    identified: object = None       # a protocol.datacheck.Identified due at this step
 
 
 @dataclass(frozen=True)
