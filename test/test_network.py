@@ -5,7 +5,9 @@ Every run has its own ROS domain (held with the launcher's lock), host-only disc
 logs under the test's tmp directory; every child has a timeout and is stopped in `finally`.
 """
 
+import json
 import os
+import pathlib
 import signal
 import subprocess
 import sys
@@ -25,6 +27,9 @@ STEPS = 25
 RUN_TIMEOUT = 150.0
 BROKEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'scenarios_broken')
 FAULTS = ('dropped', 'duplicate', 'stale', 'mixed', 'foreign', 'malformed', 'degraded')
+NODES = ('plant', 'sensor', 'sensor_group', 'monitor', 'drivers')
+PREFIXED = ('cmdf-plant', 'cmdf-sensor', 'cmdf-sensor-group', 'cmdf-monitor', 'cmdf-drivers',
+            'cmdf-launch', 'cmdf-echo', 'cmdf-analyze')
 
 
 def _check_run(rc, out, err, record, name, L, seed, steps):
@@ -156,7 +161,10 @@ def test_300_steps_lose_no_round_and_mix_none(tmp_path):
     statuses = final[-1]['status']
     assert sorted(s['hardware_id'] for s in statuses) == [f'sensor_{i}' for i in range(1, 6)]
     for s in statuses:
-        assert s['level'] == 'OK', s
+        # With F = 2 the truth has grown like 2^300: float64 rounding, not noise, is all the
+        # innovations hold, and the truth-free check says so (rightly); nothing else may warn.
+        assert s['level'] == 'OK' or (s['level'] == 'WARN'
+                                      and s['message'].startswith('innovations')), s
         for c in FAULTS:
             assert s['values'][c] == '0', (s['name'], c, s['values'][c])
         assert s['values']['rounds'] == str(steps * scenario.L)
@@ -172,7 +180,7 @@ def _one_line_error(res, prog):
 
 
 def test_installed_layout_resolves_like_ros2_run(tmp_path):
-    """<prefix>/lib/cmdf_ros/<exe> via ament_index, and the installed sensor's error line."""
+    """<prefix>/lib/cmdf_ros/<exe> via ament_index, bin/ prefixed only, the sensor's error."""
     env = netutil.ros_env(0, tmp_path / 'log')
     env.pop('PYTHONPATH')                         # the installed package, as ros2 run would
     env['AMENT_PREFIX_PATH'] = sys.prefix
@@ -184,9 +192,14 @@ def test_installed_layout_resolves_like_ros2_run(tmp_path):
                              text=True, timeout=60)
         assert res.returncode == 0, res.stderr
         prefix = res.stdout.strip()
-        for exe in ('plant', 'sensor', 'monitor', 'cmdf-launch', 'cmdf-echo', 'cmdf-analyze'):
+        for exe in NODES + PREFIXED:
             path = os.path.join(prefix, 'lib', 'cmdf_ros', exe)
             assert os.path.isfile(path) and os.access(path, os.X_OK), path
+        # On PATH (the prefix's bin/): the prefixed names only, never the generic ones.
+        for exe in PREFIXED:
+            assert os.access(os.path.join(prefix, 'bin', exe), os.X_OK), exe
+        for exe in NODES:
+            assert not os.path.exists(os.path.join(prefix, 'bin', exe)), exe
         broken = os.path.join(BROKEN, 'disconnected.yaml')
         res = subprocess.run([os.path.join(prefix, 'lib', 'cmdf_ros', 'sensor'), '--ros-args',
                               '-p', f'scenario:={broken}', '-p', 'sensor_id:=1'],
@@ -248,13 +261,53 @@ def test_launcher_reports_a_failing_child(tmp_path):
     params = tmp_path / 'bad.yaml'
     # Valid for the launcher, rejected by the monitor (a tolerance must be >= 0).
     params.write_text('monitor:\n  ros__parameters:\n    sigma_f_rtol: -1.0\n')
+    tmp = tmp_path / 'tmp'
+    tmp.mkdir()
     with netutil.domain() as dom:
         argv = netutil.launch_argv('example1', 5, tmp_path / 'r.jsonl', dom, timeout=60,
                                    extra=['--params-file', str(params)])
-        rc, out, err = netutil.finish(netutil.start(argv, netutil.ros_env(dom, tmp_path)), 90)
+        env = dict(netutil.ros_env(dom, tmp_path), TMPDIR=str(tmp))
+        rc, out, err = netutil.finish(netutil.start(argv, env), 90)
     assert rc == 1, (rc, err)
     assert 'monitor exited with status 2' in err
     assert 'sigma_f_rtol' in err
+    # After a failure the run folder stays, and the last line says where.
+    kept = err.strip().splitlines()[-1]
+    assert kept.startswith("cmdf-launch: the children's output and logs are kept in "), err
+    folder = pathlib.Path(kept.rsplit(' ', 1)[1])
+    assert folder.parent == tmp and 'sigma_f_rtol' in (folder / 'monitor.stderr').read_text()
+
+
+@pytest.mark.parametrize('keep', [False, True], ids=['default', 'keep-logs'])
+def test_a_run_leaves_no_file_in_the_temp_dir(tmp_path, keep):
+    """
+    A normal run removes its run folder (children's output, ROS logs); --keep-logs keeps it.
+
+    The launcher gets a private TMPDIR and no ROS_LOG_DIR, so everything it would leave
+    behind lands there. The domain lock folder (cmdf_ros_domains, one small lock file per id)
+    is meant to stay: it is how concurrent launchers keep off each other's ids.
+    """
+    tmp = tmp_path / 'tmp'
+    tmp.mkdir()
+    with netutil.domain() as dom:
+        argv = netutil.launch_argv('example1', 5, tmp_path / 'r.jsonl', dom, timeout=60,
+                                   extra=['--keep-logs'] if keep else [])
+        env = dict(netutil.ros_env(dom, tmp_path), TMPDIR=str(tmp))
+        env.pop('ROS_LOG_DIR')
+        rc, out, err = netutil.finish(netutil.start(argv, env), 90)
+    assert rc == 0, (rc, err)
+    report = json.loads(out)
+    assert report['steps'] == 5
+    left = sorted(p.name for p in tmp.iterdir() if p.name != 'cmdf_ros_domains')
+    if not keep:
+        assert left == [] and report['logs'] is None, (left, err)
+        assert 'kept in' not in err
+        return
+    assert len(left) == 1 and left[0].startswith('cmdf_launch_'), left
+    folder = tmp / left[0]
+    assert report['logs'] == str(folder)
+    assert err.strip().splitlines()[-1].endswith(f'logs are kept in {folder}'), err
+    assert (folder / 'monitor.stderr').is_file() and (folder / 'ros_log').is_dir()
 
 
 def _wait_for_lines(path, count, timeout, procs=()):
