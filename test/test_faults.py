@@ -23,6 +23,7 @@ from cmdf_ros.core.cmdf import predict
 from cmdf_ros.core.indices import index_step
 from cmdf_ros.core.indices import phi_terms_from_coefficients
 from cmdf_ros.core.scenario import load_scenario
+from cmdf_ros.tools.launch import report
 import netutil
 from netutil import assert_close
 import numpy as np
@@ -49,6 +50,7 @@ def _launch(tmp_path, name, steps, extra, echo_diagnostics=False):
     echo = None
     with netutil.domain() as dom:
         env = netutil.ros_env(dom, tmp_path / 'log')
+        env['TMPDIR'] = str(tmp_path)               # a run folder kept (--keep-logs) lands here
         try:
             if echo_diagnostics:
                 # To a file, not a pipe: nobody reads a pipe while the run goes on, and a
@@ -179,7 +181,8 @@ def test_killed_sensor_survivors_go_on_and_the_monitor_follows_the_weights(tmp_p
     """
     name, steps = 'cv2d', 30
     scenario = load_scenario(netutil.scenario_path(name))
-    _, out, err, records, diags = _launch(tmp_path, name, steps, ['--kill', '3@10'],
+    _, out, err, records, diags = _launch(tmp_path, name, steps,
+                                          ['--kill', '3@10', '--keep-logs'],
                                           echo_diagnostics=True)
     assert 'killed sensor 3' in err
     # The lockstep plant went on on the survivors' evidence, not after estimate_deadline.
@@ -212,6 +215,15 @@ def test_killed_sensor_survivors_go_on_and_the_monitor_follows_the_weights(tmp_p
         assert final[key]['level'] == 'WARN' and 'degraded' in final[key]['message'], final[key]
     for key in ('sensor_1', 'sensor_5', 'sensor_6'):
         assert final[key]['level'] in ('OK', 'WARN'), final[key]
+    # The table gives each WARN and ERROR the monitor's own final /diagnostics message.
+    rows = {row['id']: row for row in table['sensors']}
+    for i in (2, 3, 4):
+        assert rows[i]['reason'] == final[f'sensor_{i}']['message'], (rows[i], final)
+    assert rows[3]['reason'].startswith('silent: no estimate of step 10; its neighbours')
+    for i, row in rows.items():
+        assert row['nees_expected'] == scenario.n
+        if row['reason'] not in ('', report.UNEXPLAINED):
+            assert row['reason'] == final[f'sensor_{i}']['message'], (row, final)
     print(f'time to ERROR after the kill: {delay:.3f} s (round deadline {DEADLINE} s)')
 
 

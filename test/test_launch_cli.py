@@ -138,7 +138,8 @@ def test_summary_rows():
     assert rows[0]['trace_sigma'] == 3.0 and rows[0]['trace_sigma_t'] == 6.0
     assert rows[0]['relation'] == 'Sigma <= Sigma^f <= Sigma^t'
     assert list(rows[0]) == ['id', 'trace_sigma', 'trace_sigma_f', 'trace_sigma_t', 'mse',
-                             'nees', 'nees_t', 'status', 'relation', 'faults']
+                             'nees', 'nees_t', 'nees_expected', 'status', 'relation', 'faults',
+                             'reason']
     text = report.render(rows, 9)
     assert text.startswith('indices at k = 9 (posteriors)')
     assert 'silent (killed@4, restarted)' in text

@@ -35,7 +35,7 @@ def test_one_line(text, line):
 def test_every_tool_entry_point_resolves():
     """Both the console script (module:main) and `python -m module` find the tool."""
     table = executables()
-    assert set(table) == {'cmdf-analyze', 'cmdf-launch', 'cmdf-echo'}
+    assert set(table) == {'cmdf-analyze', 'cmdf-launch', 'cmdf-echo', 'cmdf-replay'}
     for name, module in table.items():
         assert callable(importlib.import_module(module).main), name
         spec = importlib.util.find_spec(module)

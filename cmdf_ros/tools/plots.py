@@ -11,6 +11,9 @@ the CLI starts fast when no plot is asked for, and it works without a display.
 
 import math
 
+MSE_WINDOW_MAX = 25
+"""The widest default MSE window of plot_record, in steps."""
+
 # Mathtext symbols of the paper, keyed by the JSON names of cmdf-analyze.
 SYMBOLS = {
     'sigma': r'\Sigma_{%s,k|k}',
@@ -134,30 +137,106 @@ def plot_k(path, k_values, sensors, scenario, L, trace):
     _save(fig, path)
 
 
-def plot_record(records, path, title):
-    """
-    Write cmdf-launch's figure: per sensor, Tr Sigma, Sigma^f, Sigma^t and the running MSE.
+def mse_window(steps):
+    """Return the default width of the MSE window for a run of `steps`: odd, about a tenth."""
+    return max(1, min(MSE_WINDOW_MAX, (steps // 10) | 1))
 
-    `records` are the lines of a network run's record (cmdf_ros.protocol.record), in order.
+
+def windowed_mean(values, window):
+    """
+    Return the centred moving mean of `values` over `window` (odd) steps, NaNs left out.
+
+    Entry k is the mean of the finite values among k - w//2 .. k + w//2 (clipped to the run),
+    NaN when there is none: a per-step estimate of E|e_k|^2 from one run, where a running mean
+    since k = 1 would carry the start-up transient along for the rest of the run.
     """
     import numpy as np
 
-    ids = sorted(records[-1]['indices'], key=int)
+    v = np.asarray(values, dtype=float)
+    half = int(window) // 2
+    ok = np.isfinite(v)
+    # Sums and counts over the window from cumulative sums: O(K), not O(K w).
+    total = np.concatenate(([0.0], np.cumsum(np.where(ok, v, 0.0))))
+    count = np.concatenate(([0], np.cumsum(ok)))
+    k = np.arange(len(v))
+    lo = np.clip(k - half, 0, len(v))
+    hi = np.clip(k + half + 1, 0, len(v))
+    n = count[hi] - count[lo]
+    with np.errstate(invalid='ignore', divide='ignore'):
+        return np.where(n > 0, (total[hi] - total[lo]) / np.maximum(n, 1), np.nan)
+
+
+def record_series(records, window=None):
+    """
+    Return what plot_record draws: (ks, window, {sensor key: {name: values over k}}).
+
+    Names: 'sigma', 'sigma_f', 'sigma_t' (traces; left out when unknown) and 'mse', the
+    windowed mean of the recorded per-step squared error |e_k|^2 ('sq_err').
+    """
+    import numpy as np
+
     ks = [r['k'] for r in records]
-    fig, axes = _panels(len(ids))
-    names = (('sigma', r'Tr $\Sigma$', 'tab:blue'), ('sigma_f', r'Tr $\Sigma^f$', 'tab:orange'),
-             ('sigma_t', r'Tr $\Sigma^t$', 'tab:green'))
-    for ax, key in zip(axes.flat, ids):
-        for name, text, colour in names:
+    window = mse_window(len(records)) if window is None else int(window)
+    out = {}
+    for key in sorted(records[-1]['indices'], key=int):
+        series = {}
+        for name in ('sigma', 'sigma_f', 'sigma_t'):
             # Without the actual covariances Sigma and Sigma^t are null: not drawn.
-            if any(r['indices'][key].get(name) is None for r in records):
-                continue
-            ax.plot(ks, [np.trace(np.array(r['indices'][key][name])) for r in records],
-                    color=colour, label=text)
-        mse = [r['stats'].get(key, {}).get('mse') for r in records]
-        ax.plot(ks, [np.nan if v is None else v for v in mse], color='black', linestyle=':',
-                label='empirical MSE')
-        _finish_panel(ax, f'sensor {key}')
-    _hide_unused(axes, len(ids))
+            if all(r['indices'][key].get(name) is not None for r in records):
+                series[name] = np.array([np.trace(np.array(r['indices'][key][name]))
+                                         for r in records])
+        sq = [r['stats'].get(key, {}).get('sq_err') for r in records]
+        series['mse'] = windowed_mean([np.nan if v is None else v for v in sq], window)
+        out[key] = series
+    return ks, window, out
+
+
+def replacing(path):
+    """Return the note to print when writing `path` replaces an existing file, else ''."""
+    import os
+
+    return f'replacing the existing {path}' if os.path.exists(path) else ''
+
+
+def _legend_below(fig, axes):
+    """Put one legend for all panels below them, outside every axes (it covers no data)."""
+    handles = {}
+    for ax in axes:
+        for handle, text in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(text, handle)
+    return fig.legend(list(handles.values()), list(handles), loc='outside lower center',
+                      ncols=min(len(handles), 4), fontsize='small')
+
+
+def plot_record(records, path, title, window=None):
+    """
+    Write cmdf-launch's figure: per sensor, Tr Sigma, Sigma^f, Sigma^t and the windowed MSE.
+
+    `records` are the lines of a network run's record (cmdf_ros.protocol.record), in order;
+    `window` the MSE window in steps (default `mse_window`). Returns the Figure.
+    """
+    import numpy as np
+
+    ks, window, series = record_series(records, window)
+    fig, axes = _panels(len(series))
+    names = (('sigma', r'Tr $\Sigma_{i,k|k}$', 'tab:blue'),
+             ('sigma_f', r'Tr $\Sigma^f_{i,k|k}$', 'tab:orange'),
+             ('sigma_t', r'Tr $\Sigma^t_{i,k|k}$', 'tab:green'))
+    used = list(axes.flat)[:len(series)]
+    for ax, (key, lines) in zip(used, series.items()):
+        for name, text, colour in names:
+            if name in lines:
+                ax.plot(ks, lines[name], color=colour, label=text)
+        mse = ('empirical $|e_k|^2$' if window == 1 else
+               f'empirical MSE: mean of $|e_k|^2$ over {window} steps')
+        ax.plot(ks, lines['mse'], color='black', linestyle=':', label=mse)
+        ax.set_title(f'sensor {key}')
+        ax.set_xlabel('time step $k$')
+        ax.grid(True, alpha=0.3)
+        if np.isfinite(lines['mse']).any():
+            ax.set_ylim(bottom=0.0)
+    _hide_unused(axes, len(series))
+    _legend_below(fig, used)
     fig.suptitle(title)
     _save(fig, path)
+    return fig

@@ -80,6 +80,12 @@ def check_sensor(scenario, sensor):
 
 def save_plot(write, path):
     """Call write(); turn a failure to write the file into CliError (exit 1)."""
+    from ..plots import replacing
+
+    note = replacing(path)
+    if note:
+        # A second run to the same file must not replace the first one's figure silently.
+        print(f'{PROG}: note: {note}', file=sys.stderr)
     try:
         write()
     except (OSError, ValueError) as err:
@@ -150,6 +156,34 @@ PAIRS = ((0, 1, 'sigma_f_minus_sigma', 'Sigma^f - Sigma'),
 """The differences reported beside every relation: (a, b, JSON key, text) of B - A."""
 
 
+def difference_columns(sigma, sigma_f, sigma_t):
+    """
+    Return (relation texts, columns) of stacks (..., n, n).
+
+    The texts are shaped like the leading axes (as `relation_texts` gives them); the columns
+    are, per pair of PAIRS, (JSON key, trace, eig_min, eig_max, comparable), each a flat list
+    of the values of B - A over the members (what `differences` puts in one dict per member).
+    """
+    import numpy as np
+
+    from ...core.relations import relation_texts
+
+    texts, diffs = relation_texts(sigma, sigma_f, sigma_t)
+    columns = []
+    for a, b, key, _ in PAIRS:
+        d = diffs[(a, b)]
+        columns.append((key, np.ravel(d['trace']).tolist(), np.ravel(d['eig_min']).tolist(),
+                        np.ravel(d['eig_max']).tolist(),
+                        (np.ravel(d['verdict']) != 'incomparable').tolist()))
+    return texts, columns
+
+
+def difference_dict(columns, m):
+    """Return the difference dict of member m of `difference_columns`' columns."""
+    return {key: {'trace': tr[m], 'eig_min': lo[m], 'eig_max': hi[m], 'comparable': ok[m]}
+            for key, tr, lo, hi, ok in columns}
+
+
 def differences(sigma, sigma_f, sigma_t):
     """
     Return (relation texts, per-member difference dicts) of stacks (..., n, n).
@@ -160,18 +194,9 @@ def differences(sigma, sigma_f, sigma_t):
     """
     import numpy as np
 
-    from ...core.relations import relation_texts
-
-    texts, diffs = relation_texts(sigma, sigma_f, sigma_t)
-    shape = np.shape(diffs[(0, 1)]['trace'])
-    columns = []
-    for a, b, key, _ in PAIRS:
-        d = diffs[(a, b)]
-        columns.append((key, np.ravel(d['trace']).tolist(), np.ravel(d['eig_min']).tolist(),
-                        np.ravel(d['eig_max']).tolist(),
-                        (np.ravel(d['verdict']) != 'incomparable').tolist()))
-    flat = [{key: {'trace': tr[m], 'eig_min': lo[m], 'eig_max': hi[m], 'comparable': ok[m]}
-             for key, tr, lo, hi, ok in columns} for m in range(int(np.prod(shape)))]
+    texts, columns = difference_columns(sigma, sigma_f, sigma_t)
+    shape = np.broadcast_shapes(*(np.shape(X) for X in (sigma, sigma_f, sigma_t)))[:-2]
+    flat = [difference_dict(columns, m) for m in range(int(np.prod(shape)))]
     if not shape:
         return texts, flat[0]
     return texts, np.array(flat, dtype=object).reshape(shape).tolist()

@@ -1,7 +1,8 @@
 """
 cmdf-analyze identify: the actual Q and R_i identified from a record's innovations.
 
-Reads a JSON Lines record of a network run (protocol.record.read_record): per step every
+Reads a JSON Lines record of a network run (protocol.record.read_record), or the bag of one
+(protocol.bagrecord.read_rows: the same rows from the bag's messages): per step every
 sensor's posterior `x` and measurement (`y` of its estimate, or the plant's `measurements`);
 `truth` is never used. The innovations e_{i,k} = y_{i,k} - H_i F x_{i,k-1|k-1} after the
 burn-in go to core.identify (autocovariance least squares over the whole network); the
@@ -29,7 +30,8 @@ EXIT_UNIDENTIFIABLE = 3
 def add_arguments(parser):
     """Add the options of `identify`."""
     parser.add_argument('record', metavar='RECORD',
-                        help='JSON Lines record of a run (cmdf-launch --record)')
+                        help='JSON Lines record of a run (cmdf-launch --record), or its bag '
+                             '(--bag: a directory or a .mcap file)')
     parser.add_argument('--lags', type=int_at_least(1), default=10, metavar='M',
                         help='innovation covariances at lags 0..M (default: 10)')
     parser.add_argument('--burn-in', type=int_at_least(0), default=None, metavar='B',
@@ -79,10 +81,13 @@ def read_run(record, scenario):
 
     import numpy as np
 
-    from ...protocol.record import read_record
+    from ...protocol.bag import BagError
+    from ...protocol.bagrecord import read_rows
 
     try:
-        rows = read_record(record)
+        rows = read_rows(record)
+    except BagError as err:
+        raise CliError(one_line(err), EXIT_USAGE) from None
     except OSError as err:
         _fail(record, f'cannot read the record ({err.strerror or err})')
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
