@@ -3,9 +3,10 @@ A hostile participant for the bad-input test: floods a running CMDF network with
 
     python test/injector.py SCENARIO --count 3000 [--per-step M] [--seed S] [--timeout T]
 
-It waits for the latched ready flag of every sensor before it creates any endpoint of its own
-(an extra reader or writer on a sensor's topic would otherwise satisfy that sensor's start
-barrier in place of the real peer), then, on every new step it sees on the consensus topics,
+It waits for the latched ready flag of every sensor before it subscribes (an extra reader on
+a sensor's topic would otherwise satisfy that sensor's start barrier in place of the real
+peer) and for the first real message before it creates its writers (a second writer on a
+topic at the start is refused), then, on every new step it sees on the consensus topics,
 publishes a batch of bad messages on ``s<i>/consensus`` and ``s<i>/measurement`` (RELIABLE +
 KEEP_ALL, as the nodes subscribe) until `count` are out (replays of real traffic, sent on
 top, are not counted). Every message is built with the
@@ -15,8 +16,16 @@ Only messages that a correct node must drop are sent (see docs/NETWORK.md, Bad i
 stale steps, replays of real messages (exact bytes), rounds >= L, steps far beyond the
 plausible window, a sender that does not match the topic, NaN / Inf, wrong dims and labels,
 truncated and padded bytes, garbage bytes, absurd sizes, topics of sensors that do not exist.
-A well-formed message for a current or future step on a real sensor's topic is NOT sent:
-without authentication it cannot be told from the real one (out of scope).
+A well-formed message for a current or future step on a real sensor's topic is not sent in
+that mode: without authentication it cannot be told from the real one.
+
+    python test/injector.py SCENARIO --forge ...
+
+sends exactly those to an authenticated network (codec.auth): well-formed consensus,
+measurement and estimate messages of the current and next steps with plausible values
+(U = N H^T (R^u)^-1 H, V and y near the real ones), on the real sensors' topics, untagged,
+with a zero tag, tagged with another key, and real tagged messages moved to another sensor's
+topic. An authenticated node must drop every one (counted forged).
 
 Prints one JSON object: the number of messages published per kind, and 'total'.
 """
@@ -37,6 +46,7 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_msgs.msg import MultiArrayDimension  # noqa: E402
 
 from cmdf_ros import codec  # noqa: E402
+from cmdf_ros.codec.auth import Signer  # noqa: E402
 from cmdf_ros.core.scenario import load_scenario  # noqa: E402
 from cmdf_ros.nodes import common  # noqa: E402
 
@@ -44,10 +54,11 @@ from cmdf_ros.nodes import common  # noqa: E402
 class Injector(Node):
     """Publish bad traffic into the network of one scenario."""
 
-    def __init__(self, scenario, count, seed, per_step):
+    def __init__(self, scenario, count, seed, per_step, forge=False):
         """Wait for the sensors' ready flags; the endpoints come after."""
         super().__init__('injector', start_parameter_services=False)
         self.s = scenario
+        self.forge = forge
         self.N, self.n, self.L = scenario.N, scenario.n, scenario.L
         self.count = count
         self.per_step = per_step
@@ -57,7 +68,16 @@ class Injector(Node):
         self.sent = {}
         self.k_seen = 0
         self.done = False
-        self.cons = codec.ConsensusCodec(self.n, self.N)
+        # Forging: the real traffic is tagged; the spy reads it with tagged codecs.
+        self.cons = codec.ConsensusCodec(self.n, self.N, tagged=forge)
+        self.cons_plain = codec.ConsensusCodec(self.n, self.N)
+        self.est = {s.id: codec.EstimateCodec(self.n, self.N, s.m, tagged=True)
+                    for s in scenario.sensors}
+        self.meas_tagged = {s.id: codec.MeasurementCodec(s.m, s.id, tagged=True)
+                            for s in scenario.sensors}
+        self.other_key = Signer(self.rng.bytes(32), 'not the run')
+        self.real_last = {}
+        self._own = set()       # our own messages come back to the spy: never take them as real
         self.cons_wide = codec.ConsensusCodec(self.n + 1, self.N)
         self.meas = {s.id: codec.MeasurementCodec(s.m, s.id) for s in scenario.sensors}
         self.meas_wide = {s.id: codec.MeasurementCodec(s.m + 1, s.id) for s in scenario.sensors}
@@ -77,10 +97,22 @@ class Injector(Node):
             return
         if role == codec.ROLE_SENSOR:
             self.ready.add(sender)
-        if len(self.ready) == self.N and not self.pubs_cons:
-            self._create_endpoints()
+        if len(self.ready) == self.N and not hasattr(self, 'subs'):
+            self._create_spies()
 
-    def _create_endpoints(self):
+    def _create_spies(self):
+        qos = common.RELIABLE_ALL
+        ids = range(1, self.N + 1)
+        self.subs = [self.create_subscription(
+            Float64MultiArray, common.sensor_topic(i, 'consensus'), self._spy(i, 'consensus'),
+            qos, raw=True) for i in ids]
+        self.subs += [self.create_subscription(
+            Float64MultiArray, common.sensor_topic(i, 'measurement'),
+            self._spy(i, 'measurement'), qos, raw=True) for i in ids]
+
+    def _create_publishers(self):
+        # Only once the network runs: every start barrier has passed, so these writers
+        # cannot stand in for a real peer, nor count as a second plant or sensor there.
         qos = common.RELIABLE_ALL
         ids = range(1, self.N + 1)
         # N + 1 and N + 7: topics of sensors that do not exist (no node subscribes them).
@@ -90,18 +122,18 @@ class Injector(Node):
         for i in ids:
             self.pubs_meas[i] = self.create_publisher(
                 Float64MultiArray, common.sensor_topic(i, 'measurement'), qos)
-        self.subs = [self.create_subscription(
-            Float64MultiArray, common.sensor_topic(i, 'consensus'), self._spy(i, 'consensus'),
-            qos, raw=True) for i in ids]
-        self.subs += [self.create_subscription(
-            Float64MultiArray, common.sensor_topic(i, 'measurement'),
-            self._spy(i, 'measurement'), qos, raw=True) for i in ids]
+        self.pubs_est = {i: self.create_publisher(
+            Float64MultiArray, common.sensor_topic(i, 'estimate'), qos) for i in ids}
 
     def _spy(self, i, leaf):
         def callback(raw):
             # Real traffic: remember it for replays, follow the step.
             # Our own messages come back too (same participant): only what decodes and can
             # be real (round < L, at most one step ahead of the traffic seen) counts.
+            if hash(raw) in self._own:
+                return
+            if not self.pubs_cons:
+                self._create_publishers()
             try:
                 if leaf == 'consensus':
                     m = self.cons.decode(raw, i)
@@ -112,6 +144,7 @@ class Injector(Node):
                 return
             if not ok or step > self.k_seen + 1:
                 return
+            self.real_last[(leaf, i)] = raw
             if len(self.replay) < 4096:
                 self.replay.append((leaf, i, raw))
             if leaf == 'consensus' and not self.done and self.pubs_cons:
@@ -132,6 +165,8 @@ class Injector(Node):
         if self.only and not any(kind.startswith(o) for o in self.only):
             return
         pub.publish(msg)
+        if self.forge and isinstance(msg, bytes):
+            self._own.add(hash(msg))
         self.sent[kind] = self.sent.get(kind, 0) + 1
 
     def _consensus_kinds(self, j):
@@ -216,9 +251,45 @@ class Injector(Node):
         size = int(self.rng.integers(1, 200))
         yield 'm_garbage', self.rng.integers(0, 256, size=size, dtype=np.uint8).tobytes()
 
+    def _forged_kinds(self, j):
+        """Yield (kind, topic leaf, message) of well-formed forged traffic for sensor j."""
+        k, s = self.k_seen, self.s
+        sen = s.sensors[j - 1]
+        Rinv = np.linalg.inv(sen.R_nominal)
+        U = s.N * sen.H.T @ Rinv @ sen.H
+        y = sen.H @ self.rng.normal(size=self.n) * 3.0
+        V = s.N * sen.H.T @ Rinv @ y
+        topic = '/' + common.sensor_topic(j, 'consensus')
+        for step in (k, k + 1):
+            rnd = int(self.rng.integers(0, max(1, self.L)))
+            tagged = self.cons.encode_raw(step, rnd, j, U, V)
+            yield 'forged_untagged', 'consensus', self.cons_plain.encode_raw(step, rnd, j, U, V)
+            yield 'forged_zero_tag', 'consensus', tagged
+            yield 'forged_other_key', 'consensus', self.other_key.sign(topic, tagged)
+            meas = self.meas_tagged[j].encode_raw(step + 1, y)
+            yield 'forged_measurement', 'measurement', self.other_key.sign(
+                '/' + common.sensor_topic(j, 'measurement'), meas)
+            est = self.est[j].encode_raw(step, j, time.time(), np.zeros(self.n),
+                                         s.P0, dict.fromkeys(codec.COUNTER_NAMES, 0))
+            yield 'forged_estimate', 'estimate', self.other_key.sign(
+                '/' + common.sensor_topic(j, 'estimate'), est)
+        real = self.real_last.get(('consensus', j % self.N + 1))
+        if real is not None:
+            # A real message, valid on its own topic, moved to sensor j's.
+            yield 'forged_moved', 'consensus', real
+
     def _burst(self):
         """Send one batch of every kind on every topic, and replays of real traffic."""
         if self.done:
+            return
+        if self.forge:
+            pubs = {'consensus': self.pubs_cons, 'measurement': self.pubs_meas,
+                    'estimate': self.pubs_est}
+            for j in range(1, self.N + 1):
+                for kind, leaf, msg in self._forged_kinds(j):
+                    self._send(kind, pubs[leaf][j], msg)
+            if self._bad() >= self.count:
+                self.done = True
             return
         batch = self._bad() + self.per_step
         for _ in range(self.N * max(1, self.per_step)):
@@ -256,10 +327,12 @@ def main():
     ap.add_argument('--per-step', type=int, default=60,
                     help='messages per step of the network (at least one sensor batch)')
     ap.add_argument('--timeout', type=float, default=120.0)
+    ap.add_argument('--forge', action='store_true',
+                    help='well-formed forged traffic for an authenticated network')
     a = ap.parse_args()
     scenario = load_scenario(a.scenario)
     rclpy.init()
-    node = Injector(scenario, a.count, a.seed, a.per_step)
+    node = Injector(scenario, a.count, a.seed, a.per_step, forge=a.forge)
     node.only = tuple(k for k in a.only.split(',') if k)
     executor = common.make_executor()
     executor.add_node(node)
@@ -272,7 +345,8 @@ def main():
                 last_step, last_change = node.k_seen, time.monotonic()
             elif last_step and time.monotonic() - last_change > 5.0:
                 break                               # the network has finished
-        for pub in list(node.pubs_cons.values()) + list(node.pubs_meas.values()):
+        for pub in (list(node.pubs_cons.values()) + list(node.pubs_meas.values())
+                    + list(getattr(node, 'pubs_est', {}).values())):
             pub.wait_for_all_acked(rclpy.duration.Duration(seconds=2.0))
     finally:
         print(json.dumps({'total': sum(node.sent.values()), 'k_seen': node.k_seen,

@@ -38,18 +38,20 @@ MODULES = {
 
 # Injected traffic -----------------------------------------------------------------------------
 
-def _launch(tmp_path, tag, dom, steps, seed, injector_count=0):
+def _launch(tmp_path, tag, dom, steps, seed, injector_count=0, auth=False):
     """Run cv2d under cmdf-launch (with the injector beside it); return (records, report)."""
     record = tmp_path / f'{tag}.jsonl'
     env = netutil.ros_env(dom, tmp_path / f'log_{tag}')
-    argv = netutil.launch_argv('cv2d', steps, record, dom, seed=seed, timeout=RUN_TIMEOUT)
+    argv = netutil.launch_argv('cv2d', steps, record, dom, seed=seed, timeout=RUN_TIMEOUT,
+                               extra=[] if auth else ['--no-auth'])
     procs = []
     try:
         if injector_count:
             procs.append(netutil.start(
                 [sys.executable, INJECTOR, netutil.scenario_path('cv2d'), '--count',
                  str(injector_count), '--per-step', str(2 * injector_count // steps),
-                 '--seed', str(seed), '--timeout', str(RUN_TIMEOUT)], env))
+                 '--seed', str(seed), '--timeout', str(RUN_TIMEOUT)]
+                + (['--forge'] if auth else []), env))
         procs.append(netutil.start(argv, env))
         rc, out, err = netutil.finish(procs[-1], RUN_TIMEOUT + 30)
         report = None
@@ -68,11 +70,14 @@ def test_injected_bad_traffic_changes_no_estimate(tmp_path):
     """
     Thousands of bad messages during a run: estimates equal the undisturbed run bit for bit.
 
+    The network runs without authentication (--no-auth): every message reaches the codec,
+    whose checks are what this test is about.
+
     The injector sends stale steps, replays of real messages, rounds >= L, steps far ahead,
     senders that do not match the topic, NaN/Inf, wrong dims and labels, cut, padded and
     garbage bytes, absurd sizes, and traffic on topics of sensors that do not exist. Not
     sent: well-formed messages of current or future steps on a real sensor's topic, which
-    nothing can tell from the real ones without authentication (out of scope).
+    nothing can tell from the real ones without authentication (the next test).
     """
     steps, seed, count = 60, 21, 3000
     scenario = load_scenario(netutil.scenario_path('cv2d'))
@@ -105,6 +110,44 @@ def test_injected_bad_traffic_changes_no_estimate(tmp_path):
     # asks only that replays and stale steps were counted; test_protocol counts duplicates.
     for name in ('malformed', 'foreign', 'stale'):
         assert totals[name] > 0, (name, totals, report)
+
+
+def test_forged_traffic_changes_no_estimate(tmp_path):
+    """
+    Well-formed forged messages into an authenticated run: estimates equal the undisturbed run.
+
+    cmdf-launch gives each run its own key and run id. The injector sends consensus
+    messages of the current and next steps with plausible U, V (untagged, with a zero tag,
+    tagged with another key, and real messages moved to another sensor's topic), forged
+    measurements and forged estimates. Without authentication such traffic moved a case5
+    run's estimates by 99% (NOTES); here every sensor counts them forged and uses none.
+    """
+    steps, seed, count = 60, 23, 2000
+    scenario = load_scenario(netutil.scenario_path('cv2d'))
+    with netutil.domain() as dom:
+        clean, _ = _launch(tmp_path, 'clean', dom, steps, seed, auth=True)
+    with netutil.domain() as dom:
+        dirty, report = _launch(tmp_path, 'forged', dom, steps, seed, injector_count=count,
+                                auth=True)
+    assert report['total'] >= 1000, report
+    assert {'forged_untagged', 'forged_zero_tag', 'forged_other_key', 'forged_measurement',
+            'forged_estimate', 'forged_moved'} <= set(report['kinds']), report
+    netutil.check_against_core(dirty, scenario, steps)
+    for a, b in zip(dirty, clean):
+        for key in b['estimates']:
+            assert a['estimates'][key]['x'] == b['estimates'][key]['x'], (a['k'], key)
+            assert a['estimates'][key]['sigma_f'] == b['estimates'][key]['sigma_f']
+    forged = 0
+    for key, est in dirty[-1]['estimates'].items():
+        c = est['counters']
+        forged += c['forged']
+        assert c['dropped'] == 0 and c['degraded'] == 0 and c['mixed'] == 0, (key, c)
+        assert c['rounds'] == steps * scenario.L
+    assert all(r['estimates'][k]['counters']['forged'] == 0 for r in clean
+               for k in r['estimates'])
+    print(f'forged {report["total"]} messages ({len(report["kinds"])} kinds); counted forged '
+          f'by the sensors: {forged}')
+    assert forged > 0, report
 
 
 # Broken scenarios and parameters ------------------------------------------------------------
@@ -173,10 +216,20 @@ def test_every_broken_scenario_through_every_executable(tmp_path):
     ('monitor', ['-p', 'record:=/nonexistent/dir/r.jsonl'], 'record'),
     ('sensor_group', ['-p', 'round_deadline:=-1.0'], 'round_deadline'),
     ('sensor_group', ['-p', 'steps:=x'], 'steps'),
+    ('sensor', ['-p', 'sensor_id:=1', '-p', 'auth_key_file:=/nonexistent/key'],
+     'auth_key_file: /nonexistent/key: cannot read the key file'),
+    ('plant', ['-p', 'auth_key_file:={world_readable}'], 'readable by others'),
+    ('monitor', ['-p', 'auth_key_file:={short}'], 'the key file has 4 bytes'),
 ])
 def test_broken_parameters(tmp_path, prog, args, field):
     """A bad -p value: status != 0 and one line on stderr naming the parameter."""
     case = netutil.scenario_path('cv2d')
+    keys = {'world_readable': tmp_path / 'open.key', 'short': tmp_path / 'short.key'}
+    keys['world_readable'].write_bytes(bytes(32))
+    keys['world_readable'].chmod(0o644)
+    keys['short'].write_bytes(b'1234')
+    keys['short'].chmod(0o600)
+    args = [a.format(**keys) for a in args]
     argv = ([sys.executable, '-m'] + MODULES[prog] + ['--ros-args', '-p', f'scenario:={case}']
             + args)
     with netutil.domain() as dom:

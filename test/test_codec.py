@@ -107,7 +107,7 @@ def test_estimate_round_trip_with_counters():
 
 
 def test_indices_round_trip_allows_nan_stats():
-    """Stats may be NaN (no estimate yet); the matrices may not."""
+    """Stats may be NaN (no estimate yet); Sigma, Sigma^t all NaN are unknown (None)."""
     n = 2
     ic = codec.IndicesCodec(n, 3)
     stats = dict.fromkeys(codec.STATS_NAMES, float('nan'))
@@ -115,9 +115,15 @@ def test_indices_round_trip_allows_nan_stats():
     mats = [np.eye(n) * v for v in (1.0, 2.0, 3.0)]
     got = ic.decode(ic.encode(5, 3, *mats, stats), 3)
     assert np.array_equal(got.sigma_t, mats[2]) and got.stats['level'] == 2
-    bad = ic.encode(5, 3, mats[0] * np.nan, mats[1], mats[2], stats)
-    with pytest.raises(codec.CodecError, match='from sender 3'):
-        ic.decode(bad, 3)
+    unknown = ic.decode(ic.encode(5, 3, mats[0] * np.nan, mats[1], mats[2] * np.nan, stats), 3)
+    assert unknown.sigma is None and unknown.sigma_t is None
+    assert np.array_equal(unknown.sigma_f, mats[1])
+    partly = mats[0].copy()
+    partly[0, 1] = np.nan
+    for bad in (ic.encode(5, 3, partly, mats[1], mats[2], stats),
+                ic.encode(5, 3, mats[0], mats[1] * np.nan, mats[2], stats)):
+        with pytest.raises(codec.CodecError, match='from sender 3'):
+            ic.decode(bad, 3)
 
 
 def test_steady_available_and_not():
@@ -141,8 +147,14 @@ def test_steady_available_and_not():
 
 def test_ready_flag():
     """Role and sender of a ready flag; a sensor must have an id, the monitor 0."""
-    assert codec.decode_ready(codec.encode_ready(codec.ROLE_SENSOR, 4), 5) == (1, 4, 0, 0)
-    assert codec.decode_ready(codec.encode_ready(codec.ROLE_MONITOR, 0), 5) == (2, 0, 0, 0)
+    assert codec.decode_ready(codec.encode_ready(codec.ROLE_SENSOR, 4), 5) == (1, 4, 0, 0, ())
+    assert codec.decode_ready(codec.encode_ready(codec.ROLE_MONITOR, 0), 5) == (2, 0, 0, 0, ())
+    # The fingerprint of a 5-sensor network has 5 + 5 parts; another size is named.
+    parts = tuple(float(v) for v in range(1, 11))
+    assert codec.decode_ready(codec.encode_ready(1, 4, fingerprint=parts), 5).fingerprint == parts
+    with pytest.raises(codec.CodecError, match=r'^ready\.fingerprint: 9 values, expected 10 '
+                                               r'\(a node of a network of 4 sensors, not 5\)'):
+        codec.decode_ready(codec.encode_ready(1, 4, fingerprint=parts[:9]), 5)
     got = codec.decode_ready(codec.encode_ready(codec.ROLE_SENSOR, 4, ready_step=12, started=9),
                              5)
     assert got == codec.Ready(role=1, sender=4, ready_step=12, started=9)
@@ -463,15 +475,16 @@ def test_indices_and_steady_offsets_match_hand_built_messages():
 
 
 def test_ready_matches_a_hand_built_message():
-    """The ready flag is a header alone: role, then sender."""
-    hand = _by_hand(('header', [1, 4, 0, 0], 4))
+    """The ready flag: role, sender, ready_step, started, then the fingerprint."""
+    hand = _by_hand(('header', [1, 4, 0, 0], 4), ('fingerprint', [], 0))
     assert codec.encode_ready(codec.ROLE_SENSOR, 4) == hand
-    assert codec.decode_ready(hand, 5) == (1, 4, 0, 0) and codec.identify(hand) == 'ready'
-    hand = _by_hand(('header', [2, 0, 30, 25], 4))
-    assert codec.encode_ready(codec.ROLE_MONITOR, 0, 30, 25) == hand
-    assert codec.decode_ready(hand, 5) == (2, 0, 30, 25)
+    assert codec.decode_ready(hand, 5) == (1, 4, 0, 0, ()) and codec.identify(hand) == 'ready'
+    hand = _by_hand(('header', [2, 0, 30, 25], 4), ('fingerprint', [7.0] * 8, 8))
+    assert codec.encode_ready(codec.ROLE_MONITOR, 0, 30, 25, (7.0,) * 8) == hand
+    assert codec.decode_ready(hand, 3) == (2, 0, 30, 25, (7.0,) * 8)
     assert codec.describe(hand) == {'layout': 'ready', 'role': 2, 'sender': 0,
-                                    'ready_step': 30, 'started': 25}
+                                    'ready_step': 30, 'started': 25,
+                                    'fingerprint': [7.0] * 8}
 
 
 def test_docstring_and_headers_follow_the_declarations():

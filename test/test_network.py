@@ -26,10 +26,11 @@ pytestmark = pytest.mark.network
 STEPS = 25
 RUN_TIMEOUT = 150.0
 BROKEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'scenarios_broken')
-FAULTS = ('dropped', 'duplicate', 'stale', 'mixed', 'foreign', 'malformed', 'degraded')
-NODES = ('plant', 'sensor', 'sensor_group', 'monitor', 'drivers')
+FAULTS = ('dropped', 'duplicate', 'stale', 'mixed', 'foreign', 'malformed', 'degraded',
+          'forged')
+NODES = ('plant', 'sensor', 'sensor_group', 'monitor', 'drivers', 'recorder')
 PREFIXED = ('cmdf-plant', 'cmdf-sensor', 'cmdf-sensor-group', 'cmdf-monitor', 'cmdf-drivers',
-            'cmdf-launch', 'cmdf-echo', 'cmdf-analyze')
+            'cmdf-recorder', 'cmdf-launch', 'cmdf-echo', 'cmdf-analyze', 'cmdf-replay')
 
 
 def _check_run(rc, out, err, record, name, L, seed, steps):

@@ -35,7 +35,7 @@ steady        header: 3, sigma_prior, sigma, sigma_f_prior,     sensors = N, n, 
 identified    header: 6, Q: 3 x n x n, sigma_f,                 sensors = N, n, available 0..1,
               sigma_t: N x n x n each, trace_sigma_t: N x 3,    step >= 0, steps_used >= 0,
               R1: 3 x m_1 x m_1, ..., RN: 3 x m_N x m_N         lags >= 0
-ready         header: 4                                         role 1..2, sender 0..N,
+ready         header: 4, fingerprint: P                         role 1..2, sender 0..N,
                                                                 ready_step >= 0, started >= 0
 ============  ================================================  ==================================
 
@@ -69,6 +69,9 @@ ready         header: 4                                         role 1..2, sende
   of Q and every R_i from the innovations (protocol.datacheck): ``Q`` and ``R<i>`` are
   (estimate, 95% lower, 95% upper), ``trace_sigma_t`` per sensor (value, lower, upper),
   ``step`` the step it was made at, ``available`` 0 before the first (segments empty).
+- ``ready.fingerprint`` is core.fingerprint of the sender's scenario (one 48-bit hash per
+  part: model, initial, topology, consensus_rounds, timing, sensors[1..N]; empty when the
+  sender does not check): a receiver names the parts that differ.
 - ``ready.role`` is 1 for a sensor (sender = its id), 2 for the monitor (sender = 0).
 - ``ready.ready_step`` is the earliest step the sender could start at in a time-triggered
   network (0 otherwise); ``ready.started`` is the step the network started at as the sender

@@ -65,17 +65,17 @@ class EstimateCodec(_Codec):
     none. m=None means m = 0: y, innovation and innovation_cov are empty.
     """
 
-    def __init__(self, n, max_sender, m=None):
-        """Prebuild the layout."""
+    def __init__(self, n, max_sender, m=None, tagged=False):
+        """Prebuild the layout (`tagged`: ends with the authentication tag, codec.auth)."""
         self.n = int(n)
         self.max_sender = int(max_sender)
         self.m = m = 0 if m is None else int(m)
-        self._wire = w = ESTIMATE.resolve(n=self.n, N=self.max_sender, m_i=m)
+        self._wire = w = ESTIMATE.resolve(n=self.n, N=self.max_sender, m_i=m, tagged=tagged)
         self._zeros = np.zeros(self.max_sender)
         # One array for the four segments: Wire.raw only joins the bytes, one call is cheaper.
         self._unused = (np.zeros(m + 2 + m + m * m),)
         # Everything from the stamp on must be finite (step and sender are checked as ints).
-        self._stamp_on = slice(HEADERS['estimate'].index('stamp'), None)
+        self._stamp_on = slice(HEADERS['estimate'].index('stamp'), w.body.stop)
         self._measured = w.span('y', 'innovation_cov')
 
     def _parts(self, step, sender, stamp, x, sigma_f, counters, coefficients=None,
@@ -148,7 +148,7 @@ class EstimateCodec(_Codec):
         if not np.isfinite(data[self._stamp_on.start]):
             return 'header.stamp'
         return next(lab for lab, sl in self._wire.slices.items()
-                    if lab != 'header' and not np.isfinite(data[sl]).all())
+                    if lab not in ('header', 'tag') and not np.isfinite(data[sl]).all())
 
     def _measurement(self, data, sender):
         """Return (y, y_stamp, innovation, innovation_cov), all None when none was used."""

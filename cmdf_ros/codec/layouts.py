@@ -77,13 +77,14 @@ class Layout(NamedTuple):
     header: tuple
     segments: tuple
 
-    def resolve(self, ms=None, empty=False, **sizes):
+    def resolve(self, ms=None, empty=False, tagged=False, **sizes):
         """
         Return the `Wire` of this layout for the sizes n, N, m_i (keyword arguments).
 
         `ms` are the measurement sizes of sensors 1..N (for a per-sensor segment; N defaults
         to len(ms)). `empty` makes every segment after the header empty (``steady`` when no
-        steady state exists). A bound that names a size not given is left open.
+        steady state exists). `tagged` adds the `TAG` segment last (codec.auth signs it). A
+        bound that names a size not given is left open.
         """
         sizes = {**_FIXED_SIZES, 'N': None if ms is None else len(ms), **sizes}
         fields = [f._replace(lo=_bound(f.lo, sizes), hi=_bound(f.hi, sizes))
@@ -100,10 +101,13 @@ class Layout(NamedTuple):
                 shape = (0,) if empty else tuple(_size(a, local) for a in seg.shape)
                 dims.append((label, math.prod(shape), shape[-1]))
                 shapes.append(shape)
-        return Wire(self.name, fields, dims, shapes)
+        if tagged:
+            dims.append((TAG.label, TAG.shape[0], TAG.shape[0]))
+            shapes.append(TAG.shape)
+        return Wire(self.name, fields, dims, shapes, tagged=tagged)
 
     def matches(self, names):
-        """Return whether a tuple of segment labels is this layout's (for any sizes)."""
+        """Return whether a tuple of segment labels is this layout's (for any sizes, untagged)."""
         fixed = ('header',) + tuple(s.label for s in self.segments if not s.each)
         each = [s.label for s in self.segments if s.each]
         if not each:
@@ -111,6 +115,9 @@ class Layout(NamedTuple):
         return names[:len(fixed)] == fixed and all(
             lab == f'{each[0]}{i}' for i, lab in enumerate(names[len(fixed):], start=1))
 
+
+TAG = Segment('tag', (4,))
+"""The authentication tag a tagged message ends with: 32 bytes (HMAC-SHA256) as 4 doubles."""
 
 _STEP = Field('step', 1)
 _SENDER = Field('sender', 0, 'N', ident=True)
@@ -160,7 +167,9 @@ IDENTIFIED = Layout('identified', (_SENSORS, Field('n', 'n', 'n'), Field('availa
     Segment('R', (3, 'm_i', 'm_i'), each=True),
 ))
 READY = Layout('ready', (Field('role', ROLE_SENSOR, ROLE_MONITOR), Field('sender', 0, 'N'),
-                         Field('ready_step', 0), Field('started', 0)), ())
+                         Field('ready_step', 0), Field('started', 0)), (
+    Segment('fingerprint', ('P',)),
+))
 
 LAYOUTS = {lay.name: lay for lay in (CONSENSUS, MEASUREMENT, TRUTH, ESTIMATE, INDICES, STEADY,
                                      IDENTIFIED, READY)}
@@ -180,6 +189,8 @@ _DECLARED = {name: {s.label: s for s in lay.segments} for name, lay in LAYOUTS.i
 def identify(msg):
     """Return the layout name of a Float64MultiArray, or None when it is not one of ours."""
     names = labels(msg)
+    if names[-1:] == (TAG.label,):
+        names = names[:-1]
     if names in _BY_LABELS:
         return _BY_LABELS[names]
     return next((lay.name for lay in _MATCHED if lay.matches(names)), None)
@@ -204,6 +215,9 @@ def describe(msg):
         out[field.name] = float(value) if field.real else int(value)
     # A header field pinned to a size ('n = n') gives that size to shape the segments.
     sizes = {f.lo: out[f.name] for f in lay.header if f.lo == f.hi and isinstance(f.lo, str)}
+    tag = segments.pop(TAG.label, None)
+    if tag is not None:
+        out[TAG.label] = tag.tobytes().hex()
     for lab, seg in segments.items():
         spec = _DECLARED[name].get(lab) or _DECLARED[name].get(lab.rstrip('0123456789'))
         if spec is not None and spec.names:

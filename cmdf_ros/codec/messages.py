@@ -21,6 +21,7 @@ from .wire import _deserialize
 from .wire import _finite
 from .wire import _integer
 from .wire import CodecError
+from ..core.fingerprint import FIXED_PARTS
 
 
 # Consensus ----------------------------------------------------------------------------------
@@ -43,11 +44,11 @@ class ConsensusCodec(_Codec):
     `max_sender` is N, the number of sensors (the length of c); c=None sends e_sender.
     """
 
-    def __init__(self, n, max_sender):
-        """Prebuild the layout, shared by every message of this size."""
+    def __init__(self, n, max_sender, tagged=False):
+        """Prebuild the layout, shared by every message of this size (`tagged`: codec.auth)."""
         self.n = n = int(n)
         self.max_sender = int(max_sender)
-        self._wire = w = CONSENSUS.resolve(n=n, N=self.max_sender)
+        self._wire = w = CONSENSUS.resolve(n=n, N=self.max_sender, tagged=tagged)
         # Row s is e_s, c^(0) of sender s, built once: most messages carry one. Row 0 (no
         # such sender) is all zeros.
         units = np.eye(self.max_sender + 1)[:, 1:]
@@ -110,11 +111,11 @@ class Measurement(NamedTuple):
 class MeasurementCodec(_Codec):
     """``measurement`` messages of one sensor (m values): encode(step, y)."""
 
-    def __init__(self, m, sender):
+    def __init__(self, m, sender, tagged=False):
         """Prebuild the layout of sensor `sender` whose measurements have m values."""
         self.m = int(m)
         self.sender = int(sender)
-        self._wire = MEASUREMENT.resolve(m_i=self.m)
+        self._wire = MEASUREMENT.resolve(m_i=self.m, tagged=tagged)
 
     def _parts(self, step, y):
         return (step, self.sender), y
@@ -176,14 +177,17 @@ class Indices(NamedTuple):
 
 
 class IndicesCodec(_Codec):
-    """``indices`` messages: encode(step, sender, sigma, sigma_f, sigma_t, stats)."""
+    """
+    ``indices`` messages: encode(step, sender, sigma, sigma_f, sigma_t, stats).
+
+    Without the actual covariances Sigma and Sigma^t are unknown: all NaN, decoded as None.
+    """
 
     def __init__(self, n, max_sender):
         """Prebuild the layout."""
         self.n = int(n)
         self.max_sender = int(max_sender)
-        self._wire = w = INDICES.resolve(n=self.n, N=self.max_sender)
-        self._matrices = w.span('sigma', 'sigma_t')
+        self._wire = INDICES.resolve(n=self.n, N=self.max_sender)
 
     def _parts(self, step, sender, sigma, sigma_f, sigma_t, stats):
         # `stats` maps every name of STATS_NAMES to a number (NaN allowed).
@@ -192,12 +196,18 @@ class IndicesCodec(_Codec):
     def _parse(self, data, expect_sender):
         w = self._wire
         step, sender = w.header(data, expect_sender)
-        _finite(data[self._matrices], 'indices', 'sigma/sigma_f/sigma_t', sender)
         at, n = w.slices, self.n
-        return Indices(step, sender, data[at['sigma']].reshape(n, n).copy(),
-                       data[at['sigma_f']].reshape(n, n).copy(),
-                       data[at['sigma_t']].reshape(n, n).copy(),
-                       dict(zip(STATS_NAMES, data[at['stats']].tolist())))
+        _finite(data[at['sigma_f']], 'indices', 'sigma_f', sender)
+        known = []
+        for key in ('sigma', 'sigma_t'):
+            seg = data[at[key]]
+            if np.isnan(seg).all():
+                known.append(None)
+                continue
+            _finite(seg, 'indices', key, sender)
+            known.append(seg.reshape(n, n).copy())
+        return Indices(step, sender, known[0], data[at['sigma_f']].reshape(n, n).copy(),
+                       known[1], dict(zip(STATS_NAMES, data[at['stats']].tolist())))
 
 
 # Steady state -------------------------------------------------------------------------------
@@ -296,8 +306,8 @@ class IdentifiedCodec:
 # Ready flag ---------------------------------------------------------------------------------
 
 @functools.lru_cache(maxsize=None)
-def _ready(max_sender):
-    return READY.resolve(N=max_sender)
+def _ready(max_sender, parts):
+    return READY.resolve(N=max_sender, P=parts)
 
 
 class Ready(NamedTuple):
@@ -305,24 +315,41 @@ class Ready(NamedTuple):
     A ready flag: who sent it, and what it knows of the start.
 
     ready_step: the earliest step the sender could start at in a time-triggered network (0
-    otherwise); started: the step the network started at as the sender knows it (0 before).
+    otherwise); started: the step the network started at as the sender knows it (0 before);
+    fingerprint: core.fingerprint of the sender's scenario (() when it sent none).
     """
 
     role: int
     sender: int
     ready_step: int = 0
     started: int = 0
+    fingerprint: tuple = ()
 
 
-def encode_ready(role, sender, ready_step=0, started=0):
+def encode_ready(role, sender, ready_step=0, started=0, fingerprint=()):
     """Return the ready flag of a sensor (role 1, its id) or of the monitor (role 2, 0)."""
-    return _ready(None).message((role, sender, ready_step, started))
+    return _ready(None, len(fingerprint)).message((role, sender, ready_step, started),
+                                                  fingerprint)
 
 
 def decode_ready(msg, max_sender):
-    """Return the `Ready` of a ready flag; raise CodecError on any mismatch."""
-    w = _ready(max_sender)
-    ready = Ready(*w.header(w.data(msg, None)))
+    """
+    Return the `Ready` of a ready flag; raise CodecError on any mismatch.
+
+    Its fingerprint has the size of an N = `max_sender` network's, or none at all; any other
+    size is the flag of a network of another size.
+    """
+    dims = msg.layout.dim if not isinstance(msg, bytes) else _deserialize(
+        msg, 'ready', None).layout.dim
+    size = dims[1].size if len(dims) == 2 else 0
+    parts = len(FIXED_PARTS) + int(max_sender)
+    if size not in (0, parts):
+        raise CodecError('ready', 'fingerprint', f'{size} values, expected {parts} (a '
+                         f'node of a network of {size - len(FIXED_PARTS)} sensors, not '
+                         f'{max_sender})')
+    w = _ready(max_sender, size)
+    data = w.data(msg, None)
+    ready = Ready(*w.header(data), tuple(data[w.slices['fingerprint']].tolist()))
     if (ready.role == ROLE_SENSOR) != (ready.sender >= 1):
         raise CodecError('ready', 'header.sender',
                          f'{ready.sender} is not valid for role {ready.role}', ready.sender)

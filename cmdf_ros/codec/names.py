@@ -1,7 +1,7 @@
 """The named values on the wire: counters, levels, health bits, stats, roles, steady keys."""
 
 COUNTER_NAMES = ('rounds', 'dropped', 'duplicate', 'stale', 'future', 'mixed', 'foreign',
-                 'malformed', 'degraded', 'superseded', 'late', 'empty')
+                 'malformed', 'degraded', 'superseded', 'late', 'empty', 'forged')
 """
 Per-sensor protocol counters, in the order of the ``counters`` segment of an estimate.
 
@@ -16,7 +16,8 @@ to decode. degraded: rounds completed at the deadline without every in-neighbour
 Time-triggered steps only: superseded: measurements replaced by a later one of the same
 window (normal for a driver faster than the period, not a fault); late: measurements that
 came after their step had started (the transport delay exceeded the allowance); empty:
-windows without any measurement (the step ran with U = 0, V = 0).
+windows without any measurement (the step ran with U = 0, V = 0). forged: messages whose
+authentication tag was missing or wrong (codec.auth; dropped unread).
 """
 
 FAULT_COUNTERS = tuple(c for c in COUNTER_NAMES if c not in ('rounds', 'future', 'superseded'))

@@ -31,6 +31,9 @@ class CodecError(ValueError):
 
 
 _CDR_LE = b'\x00\x01\x00\x00'
+TAG_VALUES = 4
+TAG_BYTES = 8 * TAG_VALUES
+_ZERO_TAG = bytes(TAG_BYTES)
 _asarray, _FLOAT64 = np.asarray, np.dtype(np.float64)
 
 
@@ -81,9 +84,12 @@ class Wire:
     `fields` are the header `Field`s with their bounds resolved to numbers.
     """
 
-    def __init__(self, name, fields, dims, shapes):
+    def __init__(self, name, fields, dims, shapes, tagged=False):
         """Prebuild the MultiArrayLayout, the serialized prefix and the segment slices."""
         self.name = name
+        # Tagged: the last segment is the 32-byte authentication tag, left out of `body` (its
+        # bytes are any bytes, NaN patterns included); `raw` writes it as zeros to be signed.
+        self.tagged = bool(tagged)
         self.fields = tuple(fields)
         # An empty segment has stride 0 (there is no row to measure).
         self.dims = tuple((lab, int(size), int(stride) if size else 0)
@@ -96,7 +102,7 @@ class Wire:
         self.count = sum(size for _, size in self.expected)
         self.prefix = _cdr_prefix(self.dims, self.count)
         self.nbytes = len(self.prefix) + 8 * self.count
-        self.body = slice(len(self.fields), None)
+        self.body = slice(len(self.fields), self.count - TAG_VALUES if tagged else None)
         self.slices, self.shapes, pos = {}, {}, 0
         for (lab, size, _), shape in zip(self.dims, shapes):
             self.slices[lab], self.shapes[lab] = slice(pos, pos + size), tuple(shape)
@@ -128,6 +134,8 @@ class Wire:
         # A loop of local names, not a comprehension of np.*: the hot path of every publish.
         for seg in segments:
             out.append(_asarray(seg, _FLOAT64).tobytes())
+        if self.tagged:
+            out.append(_ZERO_TAG)
         return b''.join(out)
 
     def message(self, header, *segments):

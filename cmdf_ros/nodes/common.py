@@ -28,6 +28,7 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.task import Future
 
+from .guard import NetworkGuard
 from ..codec.inputs import check_inputs
 from ..core.actual import ActualCovariancesUnknown
 from ..core.errors import one_line
@@ -128,6 +129,12 @@ class NodeParams:
              'went without is settled round_deadline / 4 after that is known.', at_least(0.0))
     ready_timeout: float = param(60.0, 'Seconds to wait for the start barrier; 0 = forever.',
                                  at_least(0.0))
+    auth_key_file: str = param(
+        '', 'Network key file (codec.auth, mode 0600): measurement, consensus and estimate '
+            'messages carry an HMAC-SHA256 tag, and untagged or wrongly tagged ones are '
+            'dropped (counted forged); empty = no authentication.')
+    run_id: str = param('', 'Run id the tags cover (the same on every node of one run), so '
+                            'that messages of an earlier run are rejected.')
 
 
 def declare_params(node, cls):
@@ -170,7 +177,7 @@ def resolve_L(rounds, scenario):
     return scenario.L if rounds < 0 else int(rounds)
 
 
-class CmdfNode(Node):
+class CmdfNode(NetworkGuard, Node):
     """
     What every cmdf_ros node shares: parameters, scenario, start barrier, done and stop.
 
@@ -194,6 +201,7 @@ class CmdfNode(Node):
         self.flushed = ()
         self._wait = None
         self._barrier_timer = None
+        self.guard_setup()
 
     @property
     def started(self):
@@ -221,12 +229,13 @@ class CmdfNode(Node):
         if self.barrier_ready():
             self.destroy_timer(self._barrier_timer)
             self._barrier_timer = None
+            if self.refuse_duplicates():
+                return
             self.get_logger().info(f'ready after {now - self._wait.began:.2f} s')
             self.on_start(now)
         elif self._wait.overdue(now):
-            self.get_logger().error('start barrier timed out; unmatched: '
-                                    + ', '.join(self.barrier_missing()))
-            self.stop(1)
+            self.give_up('start barrier timed out; unmatched: '
+                         + ', '.join(self.barrier_missing()))
         elif self._wait.report_due(now):
             self.get_logger().info('waiting for ' + ', '.join(self.barrier_missing()))
 

@@ -21,6 +21,7 @@ covariances (WARN, saying which way, after ``consistency_confirm`` windows in a 
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
 from std_msgs.msg import Float64MultiArray
 
 from . import common
@@ -36,6 +37,8 @@ from ..protocol.record import RecordWriter
 
 class MonitorNode(common.CmdfNode):
     """The live performance monitor."""
+
+    gives_up_for_all = True
 
     def __init__(self):
         """Declare parameters, load the scenario, publish the steady states, wait for data."""
@@ -63,8 +66,10 @@ class MonitorNode(common.CmdfNode):
             fault_hold=cfg.fault_hold, record=self._record is not None, source=cfg.scenario,
             log=self._log, truth=scenario.timing is None, check=check)
         self._truth = codec.TruthCodec(n, [s.m for s in scenario.sensors])
-        self._estimates = {s.id: codec.EstimateCodec(n, N, s.m) for s in scenario.sensors}
+        self._estimates = {s.id: codec.EstimateCodec(n, N, s.m, tagged=self.tagged)
+                           for s in scenario.sensors}
         self._indices = codec.IndicesCodec(n, N)
+        self._unknown = np.full((N, n, n), np.nan)
         qos = common.RELIABLE_ALL
         self.pub_indices = self.create_publisher(Float64MultiArray, common.INDICES_TOPIC, qos)
         self.pub_steady = self.create_publisher(Float64MultiArray, common.STEADY_TOPIC,
@@ -85,6 +90,7 @@ class MonitorNode(common.CmdfNode):
                                          self._estimate_callback(i), qos, raw=True)
                 for i in self.core.ids]
         self._publish_steady()
+        self.exclusive = [(common.sensor_topic(i, 'estimate'), True) for i in self.core.ids]
         if scenario.timing is None:
             self.barrier.expect(common.TRUTH_TOPIC, sub_truth.get_publisher_count, 1)
         else:
@@ -122,7 +128,8 @@ class MonitorNode(common.CmdfNode):
     def on_start(self, now):
         """Tell the plant (or the timing sensors) the monitor is ready; count silence from now."""
         if self.scenario.timing is None:
-            self.pub_ready.publish(codec.encode_ready(codec.ROLE_MONITOR, 0))
+            self.pub_ready.publish(codec.encode_ready(codec.ROLE_MONITOR, 0,
+                                                      fingerprint=self.fingerprint))
         else:
             self.start_flags.ready()
         self.core.start(now)
@@ -147,7 +154,12 @@ class MonitorNode(common.CmdfNode):
         self._publish(self.core.add_truth(truth, time.monotonic()))
 
     def _estimate_callback(self, i):
+        topic = self.resolve_topic_name(common.sensor_topic(i, 'estimate'))
+
         def callback(msg):
+            if not self.authentic(topic, msg):
+                self.core.add_forged(i, time.monotonic())
+                return
             try:
                 est = self._estimates[i].decode(msg, i)
             except codec.CodecError as err:
@@ -172,10 +184,13 @@ class MonitorNode(common.CmdfNode):
         for res in results:
             # Nobody listening (the usual case of a recorded run): skip N serializations.
             if self.pub_indices.get_subscription_count() > 0:
+                # Without the actual covariances Sigma and Sigma^t are unknown: NaN.
+                mats = [m if m is not None else self._unknown
+                        for m in (res.sigma, res.sigma_f, res.sigma_t)]
                 for i in self.core.ids:
                     a = i - 1
                     self.pub_indices.publish(self._indices.encode_raw(
-                        res.k, i, res.sigma[a], res.sigma_f[a], res.sigma_t[a],
+                        res.k, i, *(m[a] for m in mats),
                         {name: v[a] for name, v in res.stats.items()}))
             if self._record is not None:
                 self._record.write(res.row)

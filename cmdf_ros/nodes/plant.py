@@ -40,6 +40,9 @@ class PlantParams(common.NodeParams):
     rate: float = param(10.0, 'Steps per second in rate mode; 0 = all steps at once.',
                         common.at_least(0.0))
     wait_for_monitor: bool = param(True, 'Also wait for the monitor before step 1.')
+    extra_readers: int = param(
+        0, 'Readers besides the network\'s own (a recorder: 1) that every measurement topic '
+           'and the truth must have matched before step 1.', common.at_least(0))
     step_timeout: float = param(
         30.0, 'Lockstep: seconds to wait for every estimate of a step before giving up '
               '(exit status 1); 0 = wait forever.', common.at_least(0.0))
@@ -68,6 +71,8 @@ def _steps_list(text):
 class PlantNode(common.CmdfNode):
     """The simulated plant and sensors."""
 
+    gives_up_for_all = True
+
     def __init__(self):
         """Declare parameters, load the scenario, seed the plant, create endpoints."""
         super().__init__('plant', PlantParams)
@@ -83,15 +88,19 @@ class PlantNode(common.CmdfNode):
         self.plant = Plant(scenario, np.random.default_rng(self.seed))
         self.k = 0
         qos = common.RELIABLE_ALL
-        self._meas = [codec.MeasurementCodec(s.m, s.id) for s in scenario.sensors]
+        self._meas = [codec.MeasurementCodec(s.m, s.id, tagged=self.tagged)
+                      for s in scenario.sensors]
         self._truth = codec.TruthCodec(scenario.n, [s.m for s in scenario.sensors])
-        self._estimates = {s.id: codec.EstimateCodec(scenario.n, N, s.m)
+        self._estimates = {s.id: codec.EstimateCodec(scenario.n, N, s.m, tagged=self.tagged)
                            for s in scenario.sensors}
         self.pubs_meas = [self.create_publisher(
             Float64MultiArray, common.sensor_topic(i, 'measurement'), qos)
             for i in range(1, N + 1)]
         self.pub_truth = self.create_publisher(Float64MultiArray, common.TRUTH_TOPIC, qos)
         self.flushed = (self.pub_truth, *self.pubs_meas)
+        # A second plant on the domain publishes the same measurement topics.
+        self.exclusive = [(common.sensor_topic(i, 'measurement'), False)
+                          for i in range(1, N + 1)]
         self.ready = ReadyFlags(range(1, N + 1), monitor=cfg.wait_for_monitor)
         self.sub_ready = self.create_subscription(Float64MultiArray, common.READY_TOPIC,
                                                   self._on_ready, common.LATCHED_READER)
@@ -103,9 +112,12 @@ class PlantNode(common.CmdfNode):
                 self._estimate_callback(i), qos, raw=True) for i in range(1, N + 1)]
         barrier = self.barrier
         for i, pub in enumerate(self.pubs_meas, start=1):
-            barrier.expect(common.sensor_topic(i, 'measurement'), pub.get_subscription_count, 1)
-        if cfg.wait_for_monitor:
-            barrier.expect(common.TRUTH_TOPIC, self.pub_truth.get_subscription_count, 1)
+            barrier.expect(common.sensor_topic(i, 'measurement'), pub.get_subscription_count,
+                           1 + cfg.extra_readers)
+        truth_readers = int(cfg.wait_for_monitor) + cfg.extra_readers
+        if truth_readers:
+            barrier.expect(common.TRUTH_TOPIC, self.pub_truth.get_subscription_count,
+                           truth_readers)
         for i, sub in enumerate(self.subs_estimate, start=1):
             barrier.expect(common.sensor_topic(i, 'estimate'), sub.get_publisher_count, 1)
         self._step_timer = None
@@ -121,12 +133,10 @@ class PlantNode(common.CmdfNode):
     # Start ----------------------------------------------------------------------------------
 
     def _on_ready(self, msg):
-        try:
-            role, sender = codec.decode_ready(msg, self.N)[:2]
-        except codec.CodecError as err:
-            self.get_logger().warning(str(err), throttle_duration_sec=5.0)
-            return
-        self.ready.add('sensor' if role == codec.ROLE_SENSOR else 'monitor', sender)
+        flag = self.read_flag(msg)
+        if flag is not None:
+            self.ready.add('sensor' if flag.role == codec.ROLE_SENSOR else 'monitor',
+                           flag.sender)
 
     def barrier_ready(self):
         """Every ready flag in and every own endpoint matched."""
@@ -164,7 +174,8 @@ class PlantNode(common.CmdfNode):
         if not (np.all(np.isfinite(x)) and all(np.all(np.isfinite(y)) for y in ys)):
             return k, None
         # Measurements first: they start the sensors; the truth only feeds the monitor.
-        raws = [enc.encode_raw(k, y) for enc, y in zip(self._meas, ys)]
+        raws = [self.signed(pub, enc.encode_raw(k, y))
+                for pub, enc, y in zip(self.pubs_meas, self._meas, ys)]
         return k, raws + [self._truth.encode_raw(k, x, ys)]
 
     def _publish_next(self):
@@ -211,7 +222,11 @@ class PlantNode(common.CmdfNode):
                 self._publish_next()
 
     def _estimate_callback(self, i):
+        topic = self.resolve_topic_name(common.sensor_topic(i, 'estimate'))
+
         def callback(msg):
+            if not self.authentic(topic, msg):
+                return
             try:
                 # Not the whole estimate: lockstep waits on this, and only the step and
                 # who the sender went without matter here.
@@ -263,10 +278,8 @@ class PlantNode(common.CmdfNode):
                 return
         if self.cfg.step_timeout > 0 and waited > self.cfg.step_timeout:
             missing = self.collector.missing(self.k)
-            self.get_logger().error(
-                f'step {self.k}: no estimate from sensor(s) {missing} within '
-                f'{self.cfg.step_timeout:g} s')
-            self.stop(1)
+            self.abort(f'step {self.k}: no estimate from sensor(s) {missing} within '
+                       f'{self.cfg.step_timeout:g} s')
 
 
 def main(args=None):

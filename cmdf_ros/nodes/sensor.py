@@ -13,7 +13,6 @@ in-neighbour j; publishes s<i>/consensus, s<i>/estimate (and s<i>/odometry with 
 ``output``) and the latched ready flag on ``ready`` once every expected endpoint is matched.
 """
 
-from dataclasses import dataclass
 import os
 import signal
 import sys
@@ -23,7 +22,7 @@ import numpy as np
 from std_msgs.msg import Float64MultiArray
 
 from . import common
-from .common import param
+from .sensor_params import SensorParams
 from .. import codec
 from ..core.cmdf import SensorFilter
 from ..core.indices import phi_terms
@@ -35,37 +34,6 @@ MEASUREMENT_WINDOW = 10000
 
 KILL_NOTE = 'fault injection: SIGKILL'
 """Start of the stderr line a sensor writes just before kill_at kills it (cmdf-launch reads it)."""
-
-
-@dataclass(frozen=True)
-class SensorParams(common.NodeParams):
-    """The sensor's parameters, read once at start."""
-
-    sensor_id: int = param(0, '1-based id of this sensor in the scenario (required).',
-                           common.sensor_id)
-    consensus_rounds: int = param(-1, 'Consensus rounds L per step; -1 = the scenario value.',
-                                  common.at_least(-1))
-    estimate_subscribers: int = param(
-        -1, 'Subscribers the estimate topic must have matched before this sensor reports ready; '
-            '-1 = 2 in plant mode (lockstep plant and monitor), 1 with timing (the monitor).',
-        common.at_least(-1))
-    rejoin_timeout: float = param(
-        3.0, 'Rejoin (first measurement of a step > 1): seconds to wait for an in-neighbour '
-             'estimate to start from before starting from x0, P0.', common.at_least(0.0))
-    transport_delay: float = param(
-        0.005, 'Timing mode: seconds after a step window closes before the step starts (the '
-               'allowance for the driver\'s transport delay); measurements arriving later are '
-               'counted late.', common.at_least(0.0))
-    wait_for_input: bool = param(
-        True, 'Timing mode: the start barrier also waits for a publisher on the input topic '
-              '(the driver); false = start without it (its steps run without measurements).')
-    input_reliable: bool = param(
-        False, 'Timing mode: read the driver topic reliably (nothing lost; matches only a '
-               'reliable driver) instead of best effort (matches any driver).')
-    kill_at: str = param(
-        '', "Fault injection (cmdf-launch --kill I@K:R): 'K:R' makes this sensor SIGKILL "
-            "itself right after its round-R pair of step K was acknowledged, mid-step; "
-            "empty = never.")
 
 
 def _estimate_readers(count, timing):
@@ -108,11 +76,14 @@ class SensorNode(common.CmdfNode):
         self.filter = SensorFilter(scenario, i, self.L)
         self._kill_at = _kill_at(cfg.kill_at, self.L)
         self.neighbours = self.filter.neighbours
-        self._consensus = codec.ConsensusCodec(scenario.n, scenario.N)
-        self._measurement = codec.MeasurementCodec(scenario.sensors[i - 1].m, i)
-        self._estimate = codec.EstimateCodec(scenario.n, scenario.N, scenario.sensors[i - 1].m)
+        tagged = self.tagged
+        self._consensus = codec.ConsensusCodec(scenario.n, scenario.N, tagged=tagged)
+        self._measurement = codec.MeasurementCodec(scenario.sensors[i - 1].m, i, tagged=tagged)
+        self._estimate = codec.EstimateCodec(scenario.n, scenario.N, scenario.sensors[i - 1].m,
+                                             tagged=tagged)
         self._neighbour_estimate = {j: codec.EstimateCodec(scenario.n, scenario.N,
-                                                           scenario.sensors[j - 1].m)
+                                                           scenario.sensors[j - 1].m,
+                                                           tagged=tagged)
                                     for j in self.neighbours}
         self.timing = scenario.timing
         self.last_step = self.steps     # in timing mode: counted from the network's start
@@ -130,6 +101,12 @@ class SensorNode(common.CmdfNode):
         self.pub_estimate = self.create_publisher(
             Float64MultiArray, common.sensor_topic(i, 'estimate'), qos)
         self.flushed = (self.pub_round, self.pub_estimate)
+        # A second sensor with this id, a second plant, a stranger on a neighbour's topic.
+        self.exclusive = [(common.sensor_topic(j, 'consensus'), True)
+                          for j in (i,) + tuple(self.neighbours)]
+        self.exclusive.append((common.sensor_topic(i, 'estimate'), True))
+        if scenario.timing is None:
+            self.exclusive.append((common.sensor_topic(i, 'measurement'), False))
         self._stamps = {}               # step -> header stamp of the measurement it used
         self.pub_odometry = None
         if self.timing is None:
@@ -152,10 +129,11 @@ class SensorNode(common.CmdfNode):
         barrier = self.barrier
         barrier.expect(common.sensor_topic(i, 'estimate'),
                        self.pub_estimate.get_subscription_count,
-                       _estimate_readers(cfg.estimate_subscribers, self.timing))
-        if links:
+                       _estimate_readers(cfg.estimate_subscribers, self.timing)
+                       + cfg.extra_readers)
+        if self.L > 0:
             barrier.expect(common.sensor_topic(i, 'consensus') + ' readers',
-                           self.pub_round.get_subscription_count, len(links))
+                           self.pub_round.get_subscription_count, len(links) + cfg.extra_readers)
         for j, sub in zip(links, self.subs_round):
             barrier.expect(common.sensor_topic(j, 'consensus'), sub.get_publisher_count, 1)
         # A restarted sensor starts from an in-neighbour's posterior (docs/NETWORK.md, Rejoin):
@@ -204,7 +182,8 @@ class SensorNode(common.CmdfNode):
         if self.timing is not None:
             self.start_flags.ready()
             return
-        self.pub_ready.publish(codec.encode_ready(codec.ROLE_SENSOR, self.sensor_id))
+        self.pub_ready.publish(codec.encode_ready(codec.ROLE_SENSOR, self.sensor_id,
+                                                  fingerprint=self.fingerprint))
         self._begin_steps()
 
     def _on_ready(self, step):
@@ -244,6 +223,9 @@ class SensorNode(common.CmdfNode):
     # Hot path -------------------------------------------------------------------------------
 
     def _on_measurement(self, msg):
+        if not self.authentic(self.sub_measurement.topic_name, msg):
+            self.driver.counters.inc('forged')
+            return
         try:
             meas = self._measurement.decode(msg)
         except codec.CodecError as err:
@@ -281,8 +263,13 @@ class SensorNode(common.CmdfNode):
             self._drop_neighbour_estimates()
 
     def _neighbour_estimate_callback(self, j):
+        topic = self.resolve_topic_name(common.sensor_topic(j, 'estimate'))
+
         def callback(msg):
             if self.driver.joining is None:
+                return
+            if not self.authentic(topic, msg):
+                self.driver.counters.inc('forged')
                 return
             try:
                 est = self._neighbour_estimate[j].decode(msg, j)
@@ -313,8 +300,14 @@ class SensorNode(common.CmdfNode):
     def _round_callback(self, j):
         decode = self._consensus.decode
         on_round = self.driver.on_round
+        topic = self.resolve_topic_name(common.sensor_topic(j, 'consensus'))
+        verify = None if self.signer is None else self.signer.verify
 
         def callback(msg):
+            if verify is not None and not verify(topic, msg):
+                self.authentic(topic, msg)      # logs it
+                self.driver.counters.inc('forged')
+                return
             try:
                 m = decode(msg, j)
             except codec.CodecError as err:
@@ -325,7 +318,8 @@ class SensorNode(common.CmdfNode):
 
     def _send_round(self, step, rnd, terms):
         # The fusion coefficients c travel with the information pair (U, V).
-        self.pub_round.publish(self._consensus.encode_raw(step, rnd, self.sensor_id, *terms))
+        self.pub_round.publish(self.signed(
+            self.pub_round, self._consensus.encode_raw(step, rnd, self.sensor_id, *terms)))
         if self._kill_at == (step, rnd):
             # Acknowledged first, so the neighbours have this round and miss the next one:
             # a death in the middle of a step, at a known place.
@@ -353,11 +347,10 @@ class SensorNode(common.CmdfNode):
         rejoin = driver.rejoined if (driver.rejoined is not None
                                      and step == driver.rejoined[1] + 1) else (0, 0)
         y, nu, S = driver.used
-        self.pub_estimate.publish(
-            self._estimate.encode_raw(step, self.sensor_id, time.time(), x, P, counters,
-                                      driver.coefficients, rejoin, health, driver.missed,
-                                      y=y, y_stamp=self._stamps.pop(step, None),
-                                      innovation=nu, innovation_cov=S))
+        self.pub_estimate.publish(self.signed(self.pub_estimate, self._estimate.encode_raw(
+            step, self.sensor_id, time.time(), x, P, counters, driver.coefficients, rejoin,
+            health, driver.missed, y=y, y_stamp=self._stamps.pop(step, None), innovation=nu,
+            innovation_cov=S)))
         if self.pub_odometry is not None:
             self.pub_odometry.publish(codec.odometry(self.timing.end_stamp(step), x, P,
                                                      self.scenario.output))

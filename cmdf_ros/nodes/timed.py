@@ -83,13 +83,12 @@ class StartFlags:
 
     def _publish(self, started):
         role = codec.ROLE_SENSOR if self.own else codec.ROLE_MONITOR
-        self.pub.publish(codec.encode_ready(role, self.own, self.ready_step, started))
+        self.pub.publish(codec.encode_ready(role, self.own, self.ready_step, started,
+                                            fingerprint=self.node.fingerprint))
 
     def _on_flag(self, msg):
-        try:
-            flag = codec.decode_ready(msg, self._N)
-        except codec.CodecError as err:
-            self.node.get_logger().warning(str(err), throttle_duration_sec=5.0)
+        flag = self.node.read_flag(msg)
+        if flag is None:
             return
         if flag.sender != self.own and (flag.role == codec.ROLE_SENSOR or flag.ready_step):
             # The monitor's flag (sender 0) counts once it carries a ready step.

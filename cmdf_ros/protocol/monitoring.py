@@ -130,6 +130,12 @@ class MonitorCore:
             return []
         return self.process(now) if status == 'ok' else []
 
+    def add_forged(self, i, now):
+        """Count a message on sensor i's estimate topic that failed authentication."""
+        s = self.sensors[i]
+        s.forged += 1
+        s.fault_moved = now
+
     def on_timer(self, now):
         """Run the periodic check: overdue steps out, and all silent when nobody reports."""
         out = self.process(now, timeout=self.silence_timeout)
@@ -345,7 +351,10 @@ class MonitorCore:
         """Return a sensor's non-zero fault counters if they moved within fault_hold s."""
         if self.fault_hold and now - s.fault_moved > self.fault_hold:
             return {}
-        return fault_counts(s.counters)
+        faults = fault_counts(s.counters)
+        if s.forged:
+            faults['forged_estimates'] = s.forged
+        return faults
 
     def _verdict(self, s, now, relation=''):
         return verdict(silent=s.silent, sigma_f_error=s.sigma_f_rel_err,
@@ -368,7 +377,7 @@ class MonitorCore:
                 message = 'waiting for the first step' if started else \
                     'waiting for the start barrier'
             values = {'step': s.step, 'rate_steps_per_s': s.rate.rate(now),
-                      'late_estimates': s.late_count,
+                      'late_estimates': s.late_count, 'forged_estimates': s.forged,
                       'sigma_f_rel_err': (float('nan') if s.sigma_f_rel_err is None
                                           else s.sigma_f_rel_err),
                       'max_sigma_f_rel_err': float(s.max_sigma_f_rel_err),

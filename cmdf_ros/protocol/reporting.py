@@ -148,6 +148,7 @@ class SensorState:
     level: int = -1                 # as last published on /diagnostics
     indexed: int = 0                # last step whose indices follow from its own estimate
     late_count: int = 0             # estimates that came after their step was handed out
+    forged: int = 0                 # messages on its estimate topic that failed authentication
     late: dict = field(default_factory=dict)    # step -> such an estimate, kept for catch-up
     step: int = 0                   # step of `indices`
     indices: tuple = None           # (sigma, sigma_f, sigma_t) of `step`

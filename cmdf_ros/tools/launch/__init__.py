@@ -1,17 +1,21 @@
 """
 cmdf-launch: run a whole CMDF network (plant, N sensors, monitor) as separate OS processes.
 
-    cmdf-launch SCENARIO [--steps K] [--seed S] [--L L] [--record FILE] [--plot FILE.png]
-                [--json] [--domain-id D] [--timeout T] [--mode lockstep|rate] [--rate HZ]
-                [--namespace NS] [--params-file FILE]
+    cmdf-launch SCENARIO [--steps K] [--seed S] [--L L] [--record FILE] [--bag DIR]
+                [--replay BAG] [--plot FILE.png] [--json] [--domain-id D] [--timeout T]
+                [--mode lockstep|rate] [--rate HZ] [--namespace NS] [--params-file FILE]
+                [--keep-logs]
 
 The scenario is validated before anything starts. The children run in their own ROS domain (a
 free random one unless --domain-id is given), with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
-ROS_LOG_DIR (a temporary directory unless set) and the Fast DDS profile of the package
+ROS_LOG_DIR (in the run folder unless set) and the Fast DDS profile of the package
 (unless FASTRTPS_DEFAULT_PROFILES_FILE is set). Progress goes to stderr: one updating line on
 a terminal, a line every few seconds otherwise. At the end the per-sensor table (traces of
-Sigma, Sigma^f, Sigma^t at the last step, empirical MSE and NEES of the run) goes to stdout,
-or with --json one JSON document.
+Sigma, Sigma^f, Sigma^t at the last step, empirical MSE and both NEES of the run next to
+their expected value n, the status, and the monitor's reason of each WARN and ERROR) goes
+to stdout, or with --json one JSON document. The temporary run folder (children's output,
+ROS logs) is removed at the end unless --keep-logs is given or the run failed; then the
+last line of stderr says where it is.
 
 Ctrl-C (or SIGTERM) stops every child: SIGINT, then SIGTERM and SIGKILL after grace periods;
 the children also get SIGTERM if the launcher itself dies. Exit status: 0 success, 1 a child

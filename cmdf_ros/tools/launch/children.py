@@ -101,18 +101,23 @@ def child_env(domain, log_dir, base=None):
     return env
 
 
-def node_commands(args, scenario, record_path):
+def node_commands(args, scenario, record_path, auth=None, replayed=None):
     """
-    Return [(name, argv)] of the plant, the sensors and the monitor.
+    Return [(name, argv)] of the recorder (--bag), the plant, the sensors and the monitor.
 
     A timing scenario has no plant: real drivers feed the sensors, or with --simulate the
-    simulated drivers node does.
+    simulated drivers node does. `auth` (key file, run id) makes every node tag and check its
+    messages (codec.auth). With --replay, cmdf-replay stands in for the plant and every node
+    runs the `replayed` steps.
     """
     py = [sys.executable, '-m']
     path = os.path.abspath(args.scenario)
     common = ['-p', f'scenario:={path}']
-    if args.steps is not None:
-        common += ['-p', f'steps:={args.steps}']
+    steps = args.steps if replayed is None else replayed
+    if steps is not None:
+        common += ['-p', f'steps:={steps}']
+    if auth is not None:
+        common += ['-p', f'auth_key_file:={auth[0]}', '-p', f'run_id:={auth[1]}']
     rounds = [] if args.L is None else ['-p', f'consensus_rounds:={args.L}']
     params = [] if args.params_file is None else ['--params-file',
                                                   os.path.abspath(args.params_file)]
@@ -126,8 +131,22 @@ def node_commands(args, scenario, record_path):
     timing = scenario.timing is not None
     seed = [] if args.seed is None else ['-p', f'seed:={args.seed}']
     out = []
-    if not timing:
-        plant = ['-p', f'mode:={args.mode}', '-p', f'rate:={float(args.rate)}'] + seed
+    bag = getattr(args, 'bag', None)
+    # A recorder must see step 1: every node that publishes waits for its readers too.
+    extra = ['-p', 'extra_readers:=1'] if bag else []
+    if bag:
+        out.append(('recorder', py + ['cmdf_ros.nodes.recorder'] + ros_args(
+            'recorder', *(rounds + seed + ['-p', f'bag:={os.path.abspath(bag)}']))))
+    replay = getattr(args, 'replay', None)
+    if replay:
+        # The recorded measurements in the plant's place (tools.replay), in lockstep.
+        out.append(('replay', py + ['cmdf_ros.tools.replay', os.path.abspath(replay),
+                                    '--steps', str(steps)]
+                    + (['--namespace', args.namespace] if args.namespace else [])
+                    + ([] if auth is None else ['--auth-key-file', auth[0],
+                                                '--run-id', auth[1]])))
+    elif not timing:
+        plant = ['-p', f'mode:={args.mode}', '-p', f'rate:={float(args.rate)}'] + seed + extra
         out.append(('plant', py + ['cmdf_ros.nodes.plant'] + ros_args('plant', *plant)))
     elif args.simulate:
         drivers = ['-p', f'jitter:={float(args.jitter)}',
@@ -140,16 +159,22 @@ def node_commands(args, scenario, record_path):
     for first in range(1, scenario.N + 1, per_process) if per_process > 1 else ():
         # sensor_group names each node sensor_<i> and sets its sensor_id itself.
         last = min(first + per_process - 1, scenario.N)
-        extra = rounds + ['-p', f'estimate_subscribers:={readers}']
+        own = rounds + ['-p', f'estimate_subscribers:={readers}'] + extra
         out.append((f'sensors_{first}-{last}',
                     py + ['cmdf_ros.nodes.sensor_group', '--ids', f'{first}-{last}',
-                          '--ros-args'] + namespace + params + common + extra))
+                          '--ros-args'] + namespace + params + common + own))
     for i in range(1, scenario.N + 1) if per_process == 1 else ():
-        extra = rounds + ['-p', f'sensor_id:={i}', '-p', f'estimate_subscribers:={readers}']
+        own = (rounds + ['-p', f'sensor_id:={i}', '-p', f'estimate_subscribers:={readers}']
+               + extra)
         out.append((f'sensor_{i}', py + ['cmdf_ros.nodes.sensor']
-                    + ros_args(f'sensor_{i}', *extra)))
+                    + ros_args(f'sensor_{i}', *own)))
+    indices_readers = args.indices_subscribers + (1 if bag else 0)
     monitor = rounds + ['-p', f'record:={os.path.abspath(record_path)}',
-                        '-p', f'indices_subscribers:={args.indices_subscribers}']
+                        '-p', f'indices_subscribers:={indices_readers}']
+    if getattr(args, 'identify_every', 0):
+        monitor += ['-p', f'identify_every:={args.identify_every}',
+                    '-p', f'identify_Q_structure:={args.Q_structure}',
+                    '-p', f'identify_R_structure:={args.R_structure}']
     out.append(('monitor', py + ['cmdf_ros.nodes.monitor'] + ros_args('monitor', *monitor)))
     return out
 

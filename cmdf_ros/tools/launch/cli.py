@@ -14,7 +14,7 @@ import re
 import sys
 
 from . import report
-from .runner import PROG, run
+from .runner import finish_run_dir, PROG, run
 from .. import plots
 from ..cli import CliError, EXIT_FAILED, EXIT_OK, float_at_least, int_at_least, one_line
 from ..cli import Parser
@@ -53,9 +53,20 @@ def build_parser():
                    help='consensus rounds per step (default: the scenario value)')
     p.add_argument('--record', metavar='FILE', default=None,
                    help='write JSON Lines, one line per step (see docs/NETWORK.md)')
+    p.add_argument('--bag', metavar='DIR', default=None,
+                   help='also record every topic into a rosbag2 bag (MCAP) in the new '
+                        'directory DIR (cmdf-replay and cmdf-analyze read it)')
+    p.add_argument('--replay', metavar='BAG', default=None,
+                   help='no plant: cmdf-replay feeds the measurements of BAG (a --bag of a '
+                        'plant run of this scenario) to the sensors, in lockstep')
     p.add_argument('--plot', metavar='FILE.png', default=None,
-                   help='write traces of Sigma, Sigma^f, Sigma^t and the empirical MSE over k')
+                   help='write traces of Sigma, Sigma^f, Sigma^t and the windowed empirical MSE '
+                        'over k (replacing FILE if it exists, with a note)')
     p.add_argument('--json', action='store_true', help='print the final table as JSON')
+    p.add_argument('--keep-logs', action='store_true',
+                   help='keep the run folder (children\'s output, ROS logs) and print where it '
+                        'is; without it the folder is removed at the end, except after a '
+                        'failure')
     p.add_argument('--domain-id', type=int_at_least(0), default=None, metavar='D',
                    help='ROS domain id (default: a free random one in 1..101)')
     p.add_argument('--timeout', type=float_at_least(0.0), default=None, metavar='T',
@@ -70,6 +81,20 @@ def build_parser():
                    help='ROS namespace of the whole network, e.g. /cmdf (default: none)')
     p.add_argument('--params-file', metavar='FILE', default=None,
                    help='ROS parameters YAML passed to every node (e.g. config/params/)')
+    p.add_argument('--no-auth', action='store_true', dest='no_auth',
+                   help='do not authenticate the traffic (by default every run gets its own '
+                        'network key and run id: untagged or wrongly tagged measurement, '
+                        'consensus and estimate messages are dropped, counted forged)')
+    p.add_argument('--identify-every', type=int_at_least(0), default=0, metavar='M',
+                   dest='identify_every',
+                   help='the monitor identifies Q and every R_i from the innovations every M '
+                        'steps (latched on monitor/identified; default 0: never)')
+    p.add_argument('--Q-structure', choices=('full', 'diagonal', 'scalar', 'scaled'),
+                   default='full', dest='Q_structure',
+                   help='--identify-every: free entries of Q (default: full)')
+    p.add_argument('--R-structure', choices=('full', 'diagonal', 'scaled'), default='full',
+                   dest='R_structure',
+                   help='--identify-every: free entries of every R_i (default: full)')
     p.add_argument('--indices-subscribers', type=int_at_least(0), default=0,
                    help=argparse.SUPPRESS)
     p.add_argument('--kill', type=_kill_spec, action='append', default=[],
@@ -164,11 +189,44 @@ def _check_paths(args):
                        f'{args.namespace!r}')
     if args.params_file is not None and not os.path.isfile(args.params_file):
         raise CliError(f'--params-file: no such file: {args.params_file}')
+    if args.bag is not None:
+        from ...protocol.bag import check_new_bag
+        problem = check_new_bag(args.bag)
+        if problem:
+            raise CliError(f'--bag: {problem}')
     for option, path in (('--record', args.record), ('--plot', args.plot)):
         if path is not None:
             folder = os.path.dirname(os.path.abspath(path))
             if not os.path.isdir(folder):
                 raise CliError(f'{option}: no such directory: {folder}')
+
+
+def _replay_steps(args, scenario):
+    """Check --replay against the scenario; return the steps it replays."""
+    from ...protocol.bag import BagError, open_bag
+    from ...protocol.bagrecord import scenario_of
+
+    for given, option in ((args.kill, '--kill'), (args.bag, '--bag'),
+                          (args.simulate, '--simulate'), (args.seed is not None, '--seed'),
+                          (args.mode == 'rate', '--mode rate'),
+                          (args.restart_after is not None, '--restart-after')):
+        if given:
+            raise CliError(f'--replay: cannot be combined with {option}')
+    if scenario.timing is not None:
+        raise CliError('--replay: needs a plant scenario (a timing run cannot be replayed)')
+    try:
+        with open_bag(args.replay) as bag:
+            theirs = scenario_of(bag)
+            prefix = (bag.meta.get('namespace', '/') or '/').rstrip('/') + '/'
+            recorded = bag.counts.get(prefix + 's1/measurement', 0)
+    except BagError as err:
+        raise CliError(f'--replay: {one_line(err)}') from None
+    if (theirs.N, theirs.n) != (scenario.N, scenario.n):
+        raise CliError(f'--replay: {args.replay} is a run of {theirs.name} (N={theirs.N}, '
+                       f'n={theirs.n}), not of {scenario.name} (N={scenario.N}, n={scenario.n})')
+    if not recorded:
+        raise CliError(f'--replay: {args.replay}: no measurements recorded')
+    return recorded if args.steps is None else min(args.steps, recorded)
 
 
 def validate(args):
@@ -185,6 +243,8 @@ def validate(args):
     _check_paths(args)
     _check_timing(args, scenario)
     steps = scenario.steps if args.steps is None else args.steps
+    if args.replay is not None:
+        steps = _replay_steps(args, scenario)
     _check_kills(args.kill, scenario, steps)
     if args.kill and args.sensors_per_process > 1:
         raise CliError('--kill: needs one process per sensor (--sensors-per-process 1)')
@@ -199,13 +259,17 @@ def validate(args):
     return Checked(scenario, steps, timeout)
 
 
-def _print_report(args, checked, result, records):
+def _print_report(args, checked, result, records, logs=None):
     """Print the final table (or JSON) of a run and write its figure."""
     scenario = checked.scenario
-    rows = report.summary_rows(records[-1], result.fault_events)
+    rows = report.summary_rows(records[-1], result.fault_events, records,
+                               report.monitor_settings(args.params_file))
     k = records[-1]['k']
     rate = report.steps_per_s(records)
     if args.plot:
+        note = plots.replacing(args.plot)
+        if note:
+            print(f'{PROG}: note: --plot: {note}', file=sys.stderr)
         try:
             span = f"k={records[0]['k']}..{k}"
             plots.plot_record(records, args.plot, f'{scenario.name}: L={scenario.L}, {span}')
@@ -217,15 +281,36 @@ def _print_report(args, checked, result, records):
                           'L': scenario.L, 'steps': len(records), 'last_step': k,
                           'domain_id': result.domain,
                           'steps_per_s': rate, 'status': result.status, 'record': args.record,
-                          'plot': args.plot, 'sensors': rows}))
+                          'bag': args.bag,
+                          'plot': args.plot, 'logs': logs, 'sensors': rows}))
     else:
         print(report.render(rows, k))
+        said = {r['id']: r['reason'] for r in rows}
         for key, text in sorted(records[-1].get('health', {}).items(),
                                 key=lambda kv: int(kv[0])):
-            print(f'sensor {key}: {text}')
+            if text not in said.get(int(key), ''):
+                print(f'sensor {key}: {text}')
         if rate:
             print(f'{len(records)} steps, {rate:.1f} steps/s')
     sys.stdout.flush()
+
+
+def _after_run(args, checked, result):
+    """Report a finished run; remove its run folder unless --keep-logs or it failed."""
+    status = result.status
+    try:
+        records = read_record(result.record_path) if result.tail.count else []
+        if not records and result.status == EXIT_OK:
+            raise CliError('the monitor wrote no step', EXIT_FAILED)
+        if records:
+            # After a failure the children's output is what explains it: kept, and named.
+            keep = args.keep_logs or result.status == EXIT_FAILED
+            _print_report(args, checked, result, records, result.run_dir if keep else None)
+    except CliError as err:
+        print(f'{PROG}: error: {err}', file=sys.stderr)
+        status = err.status
+    finish_run_dir(result, args.keep_logs or status == EXIT_FAILED)
+    return status
 
 
 def main(argv=None):
@@ -236,13 +321,7 @@ def main(argv=None):
         args = parser.parse_args(argv)
         checked = validate(args)
         result = run(args, checked)
-        records = read_record(result.record_path) if result.tail.count else []
-        if not records:
-            if result.status == EXIT_OK:
-                raise CliError('the monitor wrote no step', EXIT_FAILED)
-            return result.status
-        _print_report(args, checked, result, records)
-        return result.status
     except CliError as err:
         print(f'{PROG}: error: {err}', file=sys.stderr)
         return err.status
+    return _after_run(args, checked, result)

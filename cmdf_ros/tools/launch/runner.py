@@ -7,6 +7,7 @@ Progress and failures go to a stream (stderr); what the run ended with comes bac
 
 from dataclasses import dataclass
 import os
+import shutil
 import signal
 import sys
 import tempfile
@@ -16,6 +17,8 @@ from .children import child_env, Child, MONITOR_NICE, node_commands, pick_domain
 from .faults import Faults
 from ..cli import CliError, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from ..progress import StepCounter
+from ...codec.auth import make_key
+from ...codec.auth import new_run_id
 from ...protocol.record import RecordTail
 
 PROG = 'cmdf-launch'
@@ -33,6 +36,13 @@ class RunResult:
     domain: int
     fault_events: dict
     """Sensor id -> ['killed@K', 'restarted', ...] in the order they happened."""
+    run_dir: str = ''
+    """
+    The run's temporary folder (`finish_run_dir` removes or keeps it).
+
+    It holds each child's stdout and stderr, the ROS logs unless ROS_LOG_DIR is set, the
+    record unless --record is given, and the fault-injection files.
+    """
 
 
 class _Interrupted(Exception):
@@ -68,6 +78,7 @@ def run(args, checked, stream=None):
     try:
         open(record_path, 'w').close()
     except OSError as exc:
+        shutil.rmtree(run_dir, ignore_errors=True)
         raise CliError(f'--record: cannot write {record_path}: {exc.strerror or exc}') from None
     children = []
     tail = RecordTail(record_path)
@@ -81,10 +92,21 @@ def run(args, checked, stream=None):
         err.flush()
 
     faults = Faults(args.kill, args.restart_after, run_dir, report_fault)
+    auth = None
+    if not getattr(args, 'no_auth', False):
+        # A fresh key and run id per run: nothing from another run (or another user of the
+        # domain) is accepted. The key lives in the run folder, mode 0600.
+        key_path = os.path.join(run_dir, 'network.key')
+        make_key(key_path)
+        auth = (key_path, new_run_id())
     try:
-        for name, argv in node_commands(args, scenario, record_path):
+        # A replay runs the bag's steps (validate counted them).
+        replayed = steps if getattr(args, 'replay', None) else None
+        for name, argv in node_commands(args, scenario, record_path, auth, replayed):
             # Niced for throughput in plant mode; with timing it must keep up with the clock.
-            nice = MONITOR_NICE if name == 'monitor' and scenario.timing is None else 0
+            # The recorder is off the critical path as well (KEEP_ALL queues hold its input).
+            nice = (MONITOR_NICE if name in ('monitor', 'recorder') and scenario.timing is None
+                    else 0)
             children.append(Child(name, faults.argv(name, argv), env, run_dir, nice))
         faults.attach(children)
         while True:
@@ -130,4 +152,26 @@ def run(args, checked, stream=None):
         if lock is not None:
             lock.close()
     tail.poll()
-    return RunResult(status, record_path, tail, domain, faults.events)
+    return RunResult(status, record_path, tail, domain, faults.events, run_dir)
+
+
+def finish_run_dir(result, keep, stream=None):
+    """
+    Remove the run folder of `result`, or with `keep` leave it and say where it is.
+
+    Return the folder's path when it is kept, else None. A folder that cannot be removed is
+    named in a warning line (and counts as kept).
+    """
+    err = sys.stderr if stream is None else stream
+    if not result.run_dir or not os.path.isdir(result.run_dir):
+        return None
+    if not keep:
+        failed = []
+        shutil.rmtree(result.run_dir, onerror=lambda func, path, exc: failed.append(path))
+        if not failed:
+            return None
+        err.write(f'{PROG}: warning: could not remove all of {result.run_dir}\n')
+    else:
+        err.write(f'{PROG}: the children\'s output and logs are kept in {result.run_dir}\n')
+    err.flush()
+    return result.run_dir

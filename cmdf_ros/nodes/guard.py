@@ -1,0 +1,156 @@
+"""
+What keeps a network to itself: authenticated traffic, one scenario, one node per role.
+
+`NetworkGuard` is mixed into every cmdf_ros node (nodes.common.CmdfNode):
+
+- with ``auth_key_file`` set, `signed` tags what the node publishes and `authentic` checks
+  what it receives (codec.auth); what fails is logged (throttled, naming the topic) and
+  counted by the caller as forged;
+- every ready flag carries core.fingerprint of the node's scenario; `read_flag` compares it
+  with its own and, when it differs, `abort` stops every node of the network (a latched
+  ``abort`` message naming the sender and the parts that differ);
+- at the start barrier, a topic in `exclusive` with more than one publisher (a second
+  plant, a second sensor with one id) makes this node refuse to start, naming the nodes;
+- the plant and the monitor (`gives_up_for_all`) abort the network when they give up, so
+  that no sensor waits for ever.
+"""
+
+from std_msgs.msg import String
+
+from ..codec import CodecError
+from ..codec import decode_ready
+from ..codec.auth import AuthKeyError
+from ..codec.auth import load_key
+from ..codec.auth import Signer
+from ..core.fingerprint import differences
+from ..core.fingerprint import fingerprint
+
+ABORT_TOPIC = 'abort'
+
+
+class NetworkGuard:
+    """The guard of one node; `guard_setup` runs once its parameters are read."""
+
+    gives_up_for_all = False
+    """Whether this node's start timeout stops every node (the plant, the monitor)."""
+
+    def guard_setup(self):
+        """Load the key (ParamError naming the file), create the abort topic's endpoints."""
+        from .common import LATCHED, LATCHED_READER, ParamError
+
+        self.signer = None
+        if self.cfg.auth_key_file:
+            try:
+                self.signer = Signer(load_key(self.cfg.auth_key_file), self.cfg.run_id)
+            except AuthKeyError as err:
+                raise ParamError('auth_key_file', str(err)) from None
+        self._forged_topics = {}
+        # (topic, by_name): topics that must have one publisher at the start; by_name counts
+        # node names, not endpoints (a killed sensor's endpoints linger in the graph for
+        # seconds, under the name its restart has too).
+        self.exclusive = []
+        self.pub_abort = self.create_publisher(String, ABORT_TOPIC, LATCHED)
+        self.create_subscription(String, ABORT_TOPIC, self._on_abort, LATCHED_READER)
+
+    @property
+    def fingerprint(self):
+        """Return core.fingerprint of the scenario with the L this node runs."""
+        L = getattr(self, 'L', self.scenario.L)
+        return fingerprint(self.scenario.with_L(L))
+
+    def read_flag(self, msg):
+        """
+        Decode a ready flag; None when it is unreadable (logged) or not of this network.
+
+        A flag whose scenario differs (core.fingerprint) stops every node: this one aborts,
+        naming the sender and the parts that differ.
+        """
+        N = self.scenario.N
+        try:
+            flag = decode_ready(msg, N)
+        except CodecError as err:
+            if err.field == 'fingerprint':
+                self.abort(f'a ready flag from {err.problem}: {self.get_name()} runs '
+                           f'{self.cfg.scenario}')
+            else:
+                self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+            return None
+        differ = differences(self.fingerprint, flag.fingerprint)
+        if differ:
+            who = f'sensor {flag.sender}' if flag.sender else 'the monitor'
+            self.abort(f'the scenario of {who} differs from that of {self.get_name()} '
+                       f'({self.cfg.scenario}) in {", ".join(differ)}')
+            return None
+        return flag
+
+    def abort(self, reason):
+        """Stop every node of the network: publish `reason` on `abort`, exit with status 1."""
+        if self.done.done():
+            return
+        self.get_logger().error(f'stopping the network: {reason}')
+        self.pub_abort.publish(String(data=f'{self.get_name()}: {reason}'))
+        from .common import flush
+
+        flush(self.pub_abort)
+        self.stop(1)
+
+    def _on_abort(self, msg):
+        if self.done.done() or msg.data.startswith(f'{self.get_name()}: '):
+            return
+        self.get_logger().error(f'stopped by {msg.data}')
+        self.stop(1)
+
+    def give_up(self, text):
+        """Stop after a failed start: the plant and the monitor stop every node with them."""
+        if self.gives_up_for_all:
+            # Without the plant or the monitor the sensors would wait for ever.
+            self.abort(text)
+        else:
+            self.get_logger().error(text)
+            self.stop(1)
+
+    def refuse_duplicates(self):
+        """At the start: refuse to run (status 1) if an exclusive topic has two publishers."""
+        problem = self._two_publishers()
+        if problem:
+            # This node refuses to start; the network that was here first runs on.
+            self.get_logger().error(f'not starting: {problem}')
+            self.stop(1)
+        return bool(problem)
+
+    def _two_publishers(self):
+        """Return the problem of an exclusive topic with more than one publisher, or ''."""
+        for topic, by_name in self.exclusive:
+            name = self.resolve_topic_name(topic)
+            nodes = ['/' + '/'.join(p for p in (i.node_namespace.strip('/'), i.node_name) if p)
+                     for i in self.get_publishers_info_by_topic(name)]
+            if len(set(nodes) if by_name else nodes) > 1:
+                return (f'{name} has {len(nodes)} publishers at the start: nodes '
+                        f'{" and ".join(sorted(nodes))} (a second node of the same role on '
+                        'this domain and namespace?)')
+        return ''
+
+    @property
+    def tagged(self):
+        """Tell whether this node's cmdf messages carry authentication tags."""
+        return self.signer is not None
+
+    def signed(self, publisher, raw):
+        """Return serialized `raw` (of a tagged codec) signed for `publisher`'s topic."""
+        return raw if self.signer is None else self.signer.sign(publisher.topic_name, raw)
+
+    def authentic(self, topic, raw):
+        """
+        Tell whether serialized `raw` on the resolved `topic` may be decoded.
+
+        Without a key everything may; with one, a missing or wrong tag is logged (throttled,
+        naming the topic) and counted in `forged` (by topic), and the message is not used.
+        """
+        if self.signer is None or self.signer.verify(topic, raw):
+            return True
+        self._forged_topics[topic] = self._forged_topics.get(topic, 0) + 1
+        self.get_logger().warning(
+            f'{topic}: dropped a message without a valid authentication tag (forged, or '
+            f'another key or run id; {self._forged_topics[topic]} so far)',
+            throttle_duration_sec=5.0)
+        return False

@@ -1,0 +1,154 @@
+"""
+One network, one scenario, one node per role: fingerprints, duplicates, giving up.
+
+- core.fingerprint names the part of two scenarios that differs (unit tests);
+- a sensor started with another R_nominal: the plant stops every node, naming the sensor and
+  the part; every process exits with status 1 (real processes over DDS);
+- a second plant started beside a running network refuses to start, naming both nodes, and
+  the network finishes undisturbed;
+- a plant that gives up at its start barrier takes the sensors and the monitor with it: no
+  process is left behind.
+"""
+
+from dataclasses import replace
+import os
+import sys
+import time
+
+from cmdf_ros.core.fingerprint import differences
+from cmdf_ros.core.fingerprint import fingerprint
+from cmdf_ros.core.fingerprint import part_names
+from cmdf_ros.core.lti import with_covariances
+from cmdf_ros.core.scenario import load_scenario
+import netutil
+import numpy as np
+import pytest
+import yaml
+
+
+def _case5():
+    return load_scenario(netutil.scenario_path('case5'))
+
+
+def test_fingerprint_names_the_part_that_differs():
+    """Another R_nominal of sensor 3, another L, x0: named; the actual covariances: ignored."""
+    s = _case5()
+    ours = fingerprint(s)
+    assert len(ours) == len(part_names(s.N)) and all(v == int(v) < 2 ** 48 for v in ours)
+    assert differences(ours, fingerprint(s)) == []
+    sensors = list(s.sensors)
+    sensors[2] = replace(sensors[2], R_nominal=sensors[2].R_nominal * 1.0001)
+    other = replace(s, sensors=tuple(sensors))
+    assert differences(ours, fingerprint(other)) == ['sensors[3]']
+    assert differences(ours, fingerprint(s.with_L(4))) == ['consensus_rounds']
+    moved = replace(s, x0=s.x0 + 1.0)
+    assert differences(ours, fingerprint(moved)) == ['initial']
+    actual = with_covariances(s, 3 * s.Q, [2 * sen.R for sen in s.sensors])
+    assert differences(ours, fingerprint(actual)) == []
+    assert differences(ours, ours[:-1]) == ['the number of sensors']
+    assert differences(ours, (0.0,) * len(ours)) == []
+    assert np.isfinite(ours).all()
+
+
+# Real processes ------------------------------------------------------------------------------
+
+def _node(module, scenario, name, *extra):
+    return [sys.executable, '-m', f'cmdf_ros.nodes.{module}', '--ros-args', '-r',
+            f'__node:={name}', '-p', f'scenario:={scenario}', *extra]
+
+
+def _finish_all(procs, timeout):
+    out = {}
+    end = time.monotonic() + timeout
+    for name, p in procs.items():
+        out[name] = netutil.finish(p, max(1.0, end - time.monotonic()))
+    return out
+
+
+@pytest.mark.network
+def test_a_sensor_with_another_scenario_stops_every_node(tmp_path):
+    """Sensor 3 has another R_nominal: the plant names it and the part; all exit 1."""
+    path = netutil.scenario_path('case5')
+    data = yaml.safe_load(open(path))
+    data['sensors'][2]['R_nominal'] = [[21.0]]
+    other = tmp_path / 'case5_other.yaml'
+    other.write_text(yaml.safe_dump(data))
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        procs = {'plant': netutil.start(_node('plant', path, 'plant'), env),
+                 'monitor': netutil.start(_node('monitor', path, 'monitor'), env)}
+        for i in range(1, 6):
+            procs[f'sensor_{i}'] = netutil.start(_node(
+                'sensor', other if i == 3 else path, f'sensor_{i}', '-p', f'sensor_id:={i}'),
+                env)
+        try:
+            done = _finish_all(procs, 60)
+        finally:
+            for p in procs.values():
+                netutil.stop(p)
+    assert all(rc == 1 for rc, _, _ in done.values()), {k: v[0] for k, v in done.items()}
+    plant_err = done['plant'][2]
+    assert ('the scenario of sensor 3 differs from that of plant' in plant_err
+            and 'in sensors[3]' in plant_err), plant_err
+    for name in ('monitor', 'sensor_1', 'sensor_3'):
+        assert 'stopped by plant: the scenario of sensor 3 differs' in done[name][2], done[name]
+
+
+@pytest.mark.network
+def test_a_second_plant_is_refused_and_the_network_runs_on(tmp_path):
+    """A plant started beside a running network exits 1 naming both; the run completes."""
+    steps = 120
+    record = tmp_path / 'rec.jsonl'
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        argv = netutil.launch_argv('case5', steps, record, dom, timeout=150,
+                                   extra=['--mode', 'rate', '--rate', '20'])
+        launch = netutil.start(argv, env)
+        second = None
+        try:
+            end = time.monotonic() + 60
+            while time.monotonic() < end and not (
+                    os.path.exists(record) and os.path.getsize(record) > 0):
+                time.sleep(0.2)
+            second = netutil.start(_node('plant', netutil.scenario_path('case5'), 'plant'), env)
+            rc2, _, err2 = netutil.finish(second, 60)
+            rc, out, err = netutil.finish(launch, 180)
+        finally:
+            for p in (launch, second):
+                if p is not None:
+                    netutil.stop(p)
+    assert rc2 == 1, err2
+    assert ('not starting: /s1/measurement has 2 publishers at the start: nodes /plant and '
+            '/plant') in err2, err2
+    assert rc == 0, f'{out}\n{err}'
+    rows = netutil.read_record(record)
+    assert [r['k'] for r in rows] == list(range(1, steps + 1))
+    # Nothing of the second plant reached the sensors: no fault counter moved.
+    last = rows[-1]['estimates']
+    assert all(e['counters']['stale'] == e['counters']['forged'] == 0 for e in last.values())
+
+
+@pytest.mark.network
+def test_a_plant_that_gives_up_takes_every_node_with_it(tmp_path):
+    """Sensor 5 never comes: the plant gives up after 4 s and nobody is left running."""
+    path = netutil.scenario_path('case5')
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        procs = {'plant': netutil.start(_node('plant', path, 'plant', '-p',
+                                              'ready_timeout:=4.0'), env),
+                 'monitor': netutil.start(_node('monitor', path, 'monitor'), env)}
+        for i in range(1, 5):
+            procs[f'sensor_{i}'] = netutil.start(
+                _node('sensor', path, f'sensor_{i}', '-p', f'sensor_id:={i}'), env)
+        began = time.monotonic()
+        try:
+            done = _finish_all(procs, 40)
+        finally:
+            for p in procs.values():
+                netutil.stop(p)
+        seconds = time.monotonic() - began
+    assert all(rc == 1 for rc, _, _ in done.values()), {k: v[0] for k, v in done.items()}
+    assert seconds < 30, seconds        # not the sensors' own 60 s ready_timeout
+    assert 'start barrier timed out' in done['plant'][2]
+    for name in ('monitor', 'sensor_1', 'sensor_4'):
+        assert 'stopped by plant: start barrier timed out' in done[name][2], done[name]
