@@ -4,10 +4,11 @@ Benchmark of cmdf-analyze at scale: `indices --json` before and after, `steady` 
 `indices --json` on a random scenario with N = 100, n = 4 (bench/bench_indices.py's
 generator), 500 steps: before is the previous run_indices (kept below: one `relation` call
 per step and sensor, the whole document through protocol.record.plain, then json.dumps); after
-is the command itself (batched relations, tolist once per array, the garbage collector paused,
-the constant Phi terms encoded once per sensor). Also the smaller documents that --every,
---last and --sensor give, and the end-to-end `steady` and `design` commands (in process, stdout
-to /dev/null). Run from the repository root::
+is the command itself (batched relations on the distinct entries only, the text of each
+distinct matrix made once from its upper triangle, the constant Phi terms encoded once per
+sensor, the document streamed to stdout step by step as bytes). Also the smaller documents
+that --every, --last and --sensor give, and the end-to-end `steady` and `design` commands (in
+process, stdout to /dev/null). Run from the repository root::
 
     PYTHONPATH=. .venv/bin/python bench/bench_analyze.py [--steps 500] [--N 100] [--no-before]
 """

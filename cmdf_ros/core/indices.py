@@ -216,11 +216,14 @@ class _Stepper:
         return prior, out, G, propagated
 
 
-def _extras(terms, sigma_f, propagated):
-    """Return (R^ts, Sigma~^t) = (Sf Phi^ts Sf, G St_prior G^T + Sf Phi~ Sf) (batched)."""
-    r_ts = sym(sigma_f @ terms.phi_ts @ sigma_f)
-    st_tilde = sym(propagated + sigma_f @ terms.phi_tilde @ sigma_f)
-    return r_ts, st_tilde
+def _r_ts(terms, sigma_f):
+    """Return R^ts = Sf Phi^ts Sf (batched)."""
+    return sym(sigma_f @ terms.phi_ts @ sigma_f)
+
+
+def _st_tilde(terms, sigma_f, propagated):
+    """Return Sigma~^t = G St_prior G^T + Sf Phi~ Sf (batched)."""
+    return sym(propagated + sigma_f @ terms.phi_tilde @ sigma_f)
 
 
 def _stepper(scenario, terms):
@@ -249,7 +252,7 @@ def index_step(scenario, terms, sigma, sigma_f, sigma_t):
         out.update(sigma_f_prior=prior[0], sigma_f=post[0], gain_factor=G)
         return out
     prior, post, G, propagated = stepper.step(np.stack([sigma_f, sigma, sigma_t]))
-    r_ts, st_tilde = _extras(terms, post[0], propagated)
+    r_ts, st_tilde = _r_ts(terms, post[0]), _st_tilde(terms, post[0], propagated)
     return {'sigma_prior': prior[1], 'sigma': post[1], 'sigma_f_prior': prior[0],
             'sigma_f': post[0], 'sigma_t_prior': prior[2], 'sigma_t': post[2],
             'gain_factor': G, 'r_ts': r_ts, 'sigma_t_tilde': st_tilde}
@@ -263,7 +266,7 @@ class Recursion:
     The arrays are views into the stacked (K, 3, N, n, n) storage the recursion writes.
     Without the actual covariances only sigma_f_prior and sigma_f are arrays, the rest None.
     `r_ts` and `sigma_t_tilde` (Proposition 1), which feed no later step, are computed for all
-    steps at once when first asked for, from `propagated` = G Sigma^t_{k|k-1} G^T.
+    steps at once, each when first asked for (from `propagated` = G Sigma^t_{k|k-1} G^T).
     """
 
     terms: PhiTerms
@@ -281,20 +284,16 @@ class Recursion:
         return self.sigma_f.shape[0]
 
     @cached_property
-    def _extras(self):
-        if self.propagated is None:
-            return None, None
-        return _extras(self.terms, self.sigma_f, self.propagated)
-
-    @property
     def r_ts(self):
         """Return R^ts = Sigma^f Phi^ts Sigma^f (K, N, n, n), or None."""
-        return self._extras[0]
+        return None if self.propagated is None else _r_ts(self.terms, self.sigma_f)
 
-    @property
+    @cached_property
     def sigma_t_tilde(self):
         """Return Sigma~^t = G Sigma^t_{k|k-1} G^T + Sigma^f Phi~ Sigma^f (K, N, n, n), or None."""
-        return self._extras[1]
+        if self.propagated is None:
+            return None
+        return _st_tilde(self.terms, self.sigma_f, self.propagated)
 
 
 _KEYS = ('sigma_prior', 'sigma', 'sigma_f_prior', 'sigma_f', 'sigma_t_prior', 'sigma_t',

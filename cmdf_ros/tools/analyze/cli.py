@@ -35,6 +35,31 @@ def build_parser():
     return parser
 
 
+_ASCII_SUPERSETS = ('utf-8', 'ascii', 'iso8859-1', 'cp1252')
+"""Encodings (codecs names) that write ASCII text as the same bytes."""
+
+
+def write_chunks(stream, chunks):
+    """
+    Write ASCII byte chunks and a newline to the text stream `stream`, as print would.
+
+    The bytes go to the stream's binary buffer when it has one and its encoding writes ASCII
+    as itself (the large `indices --json` documents, without a copy of them as text).
+    """
+    import codecs
+
+    buffer = getattr(stream, 'buffer', None)
+    encoding = getattr(stream, 'encoding', None)
+    if buffer is not None and encoding and codecs.lookup(encoding).name in _ASCII_SUPERSETS:
+        stream.flush()
+        for chunk in chunks:
+            buffer.write(chunk)
+    else:
+        for chunk in chunks:
+            stream.write(chunk.decode('ascii'))
+    stream.write('\n')
+
+
 def main(argv=None):
     """Run cmdf-analyze with `argv` (default sys.argv[1:]); return the exit status."""
     parser = build_parser()
@@ -45,9 +70,12 @@ def main(argv=None):
     try:
         args = parser.parse_args(argv)
         res, render = args.main(args)
+        chunks = None
         if args.json or args.json_top:
-            text = (res.to_json() if hasattr(res, 'to_json')
-                    else json.dumps(plain(res), allow_nan=False))
+            if hasattr(res, 'json_chunks'):
+                chunks = res.json_chunks()
+            else:
+                text = json.dumps(plain(res), allow_nan=False)
         else:
             text = render()
     except CliError as err:
@@ -57,7 +85,10 @@ def main(argv=None):
         print(f'{PROG}: interrupted', file=sys.stderr)
         return EXIT_INTERRUPTED
     try:
-        print(text)
+        if chunks is not None:
+            write_chunks(sys.stdout, chunks)
+        else:
+            print(text)
         sys.stdout.flush()
     except BrokenPipeError:
         # `cmdf-analyze ... | head` closes the pipe early; that is not an error of ours.
