@@ -405,3 +405,34 @@ def test_a_sensor_killed_from_outside_is_a_fault_not_the_end(tmp_path, restart):
     table = json.loads(out)
     row3 = next(row for row in table['sensors'] if row['id'] == 3)
     assert 'died' in row3['faults']
+
+
+def test_default_deadline_costs_one_floor_not_five_seconds(tmp_path):
+    """
+    Default parameters (round_deadline auto): a sensor killed in rate mode stalls its
+    neighbours for about AUTO_DEADLINE_FLOOR (2 s), not the 5 s of a fixed default.
+
+    The record's stamps (the monitor's wall clock as it writes each step) show the stall.
+    """
+    from cmdf_ros.nodes.params import AUTO_DEADLINE_FLOOR
+
+    name, steps = 'cv2d', 80
+    record = tmp_path / 'rec.jsonl'
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        argv = netutil.launch_argv(name, steps, record, dom, timeout=TIMEOUT,
+                                   extra=['--mode', 'rate', '--rate', '20', '--kill', '3@30'])
+        rc, out, err = netutil.finish(netutil.start(argv, env), TIMEOUT + 30)
+    assert rc == 0, err
+    records = netutil.read_record(record)
+    assert [r['k'] for r in records] == list(range(1, steps + 1))
+    stamps = np.array([r['stamp'] for r in records])
+    gaps = np.diff(stamps)
+    worst = float(gaps.max())
+    print(f'longest gap between two recorded steps: {worst:.2f} s (period 0.05 s)')
+    # One floor for the dead neighbour plus the monitor's grace, with room for a slow machine.
+    assert worst < 2 * AUTO_DEADLINE_FLOOR, gaps
+    assert any('3' not in r['estimates'] for r in records[30:])
+    dropped = sum(r['estimates'][k]['counters']['dropped'] for r in records[-1:]
+                  for k in r['estimates'])
+    assert dropped > 0

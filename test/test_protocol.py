@@ -134,6 +134,43 @@ def test_rounds_wait_for_every_neighbour_and_are_never_mixed():
     assert d.counters.faults() == {}
 
 
+def test_auto_deadline_follows_the_slowest_recent_round():
+    """AutoDeadline: 20 x the slowest of the window, within [floor, cap]; it forgets."""
+    a = consensus.AutoDeadline(2.0, cap=5.0, factor=20.0, window=3)
+    assert a.value == 2.0
+    assert a.observe(0.001) == 2.0                  # fast rounds: the floor
+    assert a.observe(0.15) == pytest.approx(3.0)    # 20 x 0.15
+    assert a.observe(1.0) == 5.0                    # capped
+    for _ in range(3):
+        a.observe(0.01)
+    assert a.value == 2.0                           # the slow rounds are out of the window
+
+
+def test_driver_with_an_auto_deadline_drops_only_after_it():
+    """A driver stretches its deadline with its measured rounds, then drops at it."""
+    s = _scenario('example1', 2)
+    now = [0.0]
+    sent = []
+    d = consensus.ConsensusDriver(SensorFilter(s, 2), s.L,
+                                  lambda step, rnd, pair: sent.append((step, rnd)),
+                                  lambda step, x, P, c: None,
+                                  deadline=consensus.AutoDeadline(0.5, factor=10.0),
+                                  clock=lambda: now[0])
+    assert d.deadline == 0.5
+    d.on_measurement(1, np.array([0.5]))
+    now[0] = 0.2                                    # round 0 took 0.2 s: deadline 2.0
+    d.on_round(1, 0, 1, _pair())
+    d.on_round(1, 0, 3, _pair())
+    assert d.deadline == pytest.approx(2.0) and sent[-1] == (1, 1)
+    d.on_round(1, 1, 1, _pair())                    # neighbour 3 is silent in round 1
+    now[0] = 0.2 + 1.9
+    assert not d.check_deadline()
+    now[0] = 0.2 + 2.1
+    assert d.check_deadline() and d.counters['dropped'] == 1
+    # A round completed at its deadline does not stretch it.
+    assert d.deadline == pytest.approx(2.0)
+
+
 def test_duplicate_stale_foreign_counted():
     """Duplicates, messages for finished rounds, strangers and impossible rounds are counted."""
     d, sent, _, _ = _single()

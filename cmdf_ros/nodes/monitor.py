@@ -62,7 +62,8 @@ class MonitorNode(common.CmdfNode):
                               cfg.identify_R_structure, cfg.identify_history, log=self._log)
         self.core = MonitorCore(
             scenario, self.steps, sigma_f_rtol=cfg.sigma_f_rtol,
-            silence_timeout=cfg.silence_timeout, grace=cfg.round_deadline / 4,
+            silence_timeout=cfg.silence_timeout,
+            grace=common.round_deadline(cfg.round_deadline, scenario) / 4,
             fault_hold=cfg.fault_hold, record=self._record is not None, source=cfg.scenario,
             log=self._log, truth=scenario.timing is None, check=check)
         self._truth = codec.TruthCodec(n, [s.m for s in scenario.sensors])

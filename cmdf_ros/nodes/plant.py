@@ -149,8 +149,9 @@ class PlantNode(common.CmdfNode):
     def on_start(self, now):
         """Publish step 1 (lockstep), start the step timer (rate) or publish every step."""
         if self.lockstep:
-            if self.cfg.round_deadline > 0:
-                self.grace = self.cfg.round_deadline / 4
+            deadline = common.round_deadline(self.cfg.round_deadline, self.scenario)
+            if deadline > 0:
+                self.grace = deadline / 4
                 self._settle_timer = self.create_timer(max(0.01, self.grace / 2),
                                                        self._check_settle)
             if self.cfg.step_timeout > 0 or self.cfg.estimate_deadline > 0:

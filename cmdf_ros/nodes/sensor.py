@@ -26,6 +26,7 @@ from .sensor_params import SensorParams
 from .. import codec
 from ..core.cmdf import SensorFilter
 from ..core.indices import phi_terms
+from ..protocol.consensus import AutoDeadline
 from ..protocol.consensus import ConsensusDriver
 from ..protocol.health import covariance_watch
 
@@ -90,7 +91,7 @@ class SensorNode(common.CmdfNode):
         # hold: no step starts before the start barrier (a restarted sensor gets measurements
         # at once, but its estimates must reach plant and monitor); rejoin: see the driver.
         self.driver = ConsensusDriver(self.filter, self.L, self._send_round,
-                                      self._send_estimate, deadline=cfg.round_deadline,
+                                      self._send_estimate, deadline=self._deadline(),
                                       rejoin=True, hold=True)
         self._watch = covariance_watch(
             scenario, phi_terms(scenario, self.L).phi_f[i - 1], 'P')
@@ -148,6 +149,13 @@ class SensorNode(common.CmdfNode):
         self.get_logger().info(
             f'sensor {i} of {scenario.name}: N={scenario.N}, n={scenario.n}, L={self.L}, '
             f'in-neighbours {list(self.neighbours)}, steps={self.steps or "unbounded"}')
+
+    def _deadline(self):
+        """Return the round deadline: fixed, or (auto in plant mode) following the rounds."""
+        seconds = common.round_deadline(self.cfg.round_deadline, self.scenario)
+        if self.cfg.round_deadline < 0 and self.scenario.timing is None:
+            return AutoDeadline(seconds, cap=common.AUTO_DEADLINE_CAP)
+        return seconds
 
     # Start ----------------------------------------------------------------------------------
 
@@ -214,10 +222,11 @@ class SensorNode(common.CmdfNode):
     def _begin_steps(self):
         self.driver.release()
         self._after_measurement()
-        if self.cfg.round_deadline > 0:
+        deadline = common.round_deadline(self.cfg.round_deadline, self.scenario)
+        if deadline > 0:
             # A tenth of the deadline: late by at most that (the monitor's grace for its
             # evidence, round_deadline / 4, must cover it); cheap next to a round.
-            period = max(0.01, self.cfg.round_deadline / 10)
+            period = max(0.01, deadline / 10)
             self.create_timer(period, self.driver.check_deadline)
 
     # Hot path -------------------------------------------------------------------------------

@@ -41,6 +41,31 @@ class Counters:
         return {c: self._counts[c] for c in FAULT_COUNTERS if self._counts[c]}
 
 
+class AutoDeadline:
+    """
+    A round deadline that follows the measured round times.
+
+    It is `factor` times the slowest of the last `window` complete rounds, never below
+    `floor` nor above `cap` (seconds).
+
+    A dead neighbour then costs about `floor` in normal operation instead of a fixed 5 s,
+    while a machine that slows down (every round slower) stretches the deadline with it,
+    so that a slow but live neighbour is not dropped.
+    """
+
+    def __init__(self, floor, cap=5.0, factor=20.0, window=200):
+        """Start at `floor` (no round measured yet)."""
+        self.floor, self.cap, self.factor = float(floor), float(cap), float(factor)
+        self._times = deque(maxlen=int(window))
+        self.value = self.floor
+
+    def observe(self, seconds):
+        """Take the duration of one complete round; return the deadline now."""
+        self._times.append(seconds)
+        self.value = min(self.cap, max(self.floor, self.factor * max(self._times)))
+        return self.value
+
+
 class ConsensusDriver:
     """
     Sequence one sensor through its steps: predict, L consensus rounds, correct.
@@ -54,6 +79,7 @@ class ConsensusDriver:
     ``deadline`` > 0 (seconds, measured by ``clock``) lets `check_deadline` complete a round
     whose messages are overdue, using the sensor's own terms in place of each missing one (the
     missing weight moves to the sensor itself, so the weights still sum to 1); 0 waits forever.
+    An `AutoDeadline` in its place adapts it to the round times this sensor measures.
 
     Liveness: an in-neighbour missing at a deadline is not waited for in the rest of the
     running step (so a neighbour dying mid-step costs one deadline, not one per round left).
@@ -85,7 +111,8 @@ class ConsensusDriver:
         self._neighbour_set = frozenset(self.neighbours)
         self._send_round = send_round
         self._send_estimate = send_estimate
-        self.deadline = float(deadline)
+        self._auto = deadline if isinstance(deadline, AutoDeadline) else None
+        self.deadline = self._auto.value if self._auto else float(deadline)
         self._clock = clock
         self.max_ahead = int(max_ahead)
         self.counters = Counters()
@@ -311,7 +338,10 @@ class ConsensusDriver:
         self._own = self.filt.mix_round(received)
         self.rnd += 1
         self.counters.inc('rounds')
-        self._round_started = self._clock()
+        now = self._clock()
+        if self._auto is not None and not left_out:
+            self.deadline = self._auto.observe(now - self._round_started)
+        self._round_started = now
         if self.rnd < self.L:
             self._send_round(self.step, self.rnd, self._own)
         return True

@@ -13,7 +13,8 @@
     steps: -1                  # -1 = the scenario's steps, 0 = never stop
     ready_timeout: 60.0        # seconds to wait for the start barrier (0 = forever)
     consensus_rounds: -1       # sensors and monitor: -1 = the scenario's L
-    round_deadline: 5.0        # sensors: seconds before a round completes without a neighbour;
+    round_deadline: -1.0       # sensors: seconds before a round completes without a neighbour
+                               # (-1 = auto: the period with timing, else 2-5 s from the rounds);
                                # monitor: a dead sensor is ERROR about 1.35 x this after it dies
     estimate_subscribers: 2    # sensors: plant (lockstep) + monitor
 
