@@ -409,8 +409,9 @@ def test_a_sensor_killed_from_outside_is_a_fault_not_the_end(tmp_path, restart):
 
 def test_default_deadline_costs_one_floor_not_five_seconds(tmp_path):
     """
-    Default parameters (round_deadline auto): a sensor killed in rate mode stalls its
-    neighbours for about AUTO_DEADLINE_FLOOR (2 s), not the 5 s of a fixed default.
+    With the default (auto) round deadline a dead sensor costs about 2 s, not 5 s.
+
+    A sensor killed in rate mode stalls its neighbours for about AUTO_DEADLINE_FLOOR.
 
     The record's stamps (the monitor's wall clock as it writes each step) show the stall.
     """
