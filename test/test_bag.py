@@ -397,3 +397,43 @@ def test_the_recorder_runs_standalone_and_refuses_without_a_bag(tmp_path):
         rc, out, err = _run([sys.executable, '-m', 'cmdf_ros.nodes.recorder', '--ros-args',
                              '-p', f'scenario:={CASE5}'], _env(tmp_path, dom))
     assert rc == 2 and 'bag: required' in err and 'Traceback' not in err, err
+
+
+@pytest.mark.network
+def test_a_timing_run_replays_bit_identical_on_a_simulated_clock(tmp_path):
+    """
+    robots_gps with simulated drivers and dropouts, recorded; replayed on /clock: the same.
+
+    cmdf-replay publishes each step's measurement (none where the recording had none) on the
+    drivers' topics and steps the sensors (use_sim_time) with /clock; every estimate, and
+    which steps had a measurement, equal the recording's. The recorded run's clock was the
+    wall clock, the replay's is simulated: the replay took its own time.
+    """
+    steps = 30
+    record, bag, replayed = tmp_path / 'run.jsonl', tmp_path / 'timing_bag', tmp_path / 'r.jsonl'
+    # A replay does not replay faults: the recording must not drop a round on a starved
+    # machine (the auto deadline is one period), so its deadline is long.
+    params = tmp_path / 'long.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    round_deadline: 5.0\n')
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        argv = netutil.launch_argv('robots_gps', steps, record, dom, seed=3,
+                                   extra=['--simulate', '--dropout', '0.15', '--bag', str(bag),
+                                          '--params-file', str(params)])
+        rc, out, err = netutil.finish(netutil.start(argv, env), 200)
+        assert rc == 0, f'cmdf-launch --simulate --bag failed ({rc}):\n{out}\n{err}'
+        argv = netutil.launch_argv('robots_gps', steps, replayed, dom,
+                                   extra=['--replay', str(bag)])
+        rc, out, err = netutil.finish(netutil.start(argv, env), 200)
+        assert rc == 0, f'cmdf-launch --replay failed ({rc}):\n{out}\n{err}'
+    a, b = netutil.read_record(record), netutil.read_record(replayed)
+    assert [r['k'] for r in a] == [r['k'] for r in b] and len(a) == steps
+    assert a[0]['k'] > 10 ** 9                  # the steps of the recorded wall clock
+    without = 0
+    for ra, rb in zip(a, b):
+        for i, ea in ra['estimates'].items():
+            eb = rb['estimates'][i]
+            assert (ea['x'], ea['sigma_f'], ea['y']) == (eb['x'], eb['sigma_f'], eb['y']), \
+                (ra['k'], i)
+            without += ea['y'] is None
+    assert without > 0                          # the dropouts were replayed as dropouts

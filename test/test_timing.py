@@ -93,7 +93,11 @@ def test_real_time_network_from_an_independent_publisher(tmp_path):
     path, scenario = _scenario(tmp_path)
     topics = [s.input.topic for s in scenario.sensors]
     params = tmp_path / 'reliable.yaml'
-    params.write_text('/**:\n  ros__parameters:\n    input_reliable: true\n')
+    # The estimates are checked against full consensus: a fixed, long round deadline, so
+    # that a starved machine slows the rounds instead of dropping one (the auto deadline,
+    # one period, is for real time; test_faults checks it).
+    params.write_text('/**:\n  ros__parameters:\n    input_reliable: true\n'
+                      '    round_deadline: 5.0\n')
     rc, err, records, log = _run(
         tmp_path, path, topics, STEPS,
         ['--jitter', '0.02', '--drop', ','.join(f'{i}:{m}' for i, m in DROP.items()),
@@ -195,7 +199,9 @@ def test_use_sim_time_makes_the_steps_follow_clock(tmp_path):
     path, scenario = _scenario(tmp_path)
     topics = [s.input.topic for s in scenario.sensors]
     params = tmp_path / 'sim.yaml'
-    params.write_text('/**:\n  ros__parameters:\n    use_sim_time: true\n')
+    # Full consensus is checked: a long round deadline (see the test above).
+    params.write_text('/**:\n  ros__parameters:\n    use_sim_time: true\n'
+                      '    round_deadline: 5.0\n')
     offset = 5000.0
     rc, err, records, log = _run(tmp_path, path, topics, 20, ['--clock', str(offset)],
                                  ['--params-file', str(params)])

@@ -20,7 +20,6 @@ converge:
 """
 
 import numpy as np
-from scipy import linalg
 
 from .linalg import sym
 
@@ -44,6 +43,8 @@ def scipy_information_dare(F, Q, Phi):
     scipy's solve_discrete_are(F^T, H^T, Q, R) solves the Kalman prior DARE for a measurement
     (H, R); Phi is factored as H^T R^-1 H over its range so rank-deficient Phi works.
     """
+    from scipy import linalg    # only for the fallback: the sensors never load scipy
+
     lam, V = np.linalg.eigh(sym(Phi))
     keep = lam > 1e-12 * max(1.0, lam.max(initial=0.0))
     if not keep.any():
@@ -114,6 +115,9 @@ def stein(A, C):
             break
     X = sym(X)
     bad = ~done | ~np.isfinite(X).reshape(N, -1).all(axis=1)
-    for i in np.flatnonzero(bad):
-        X[i] = sym(linalg.solve_discrete_lyapunov(A[i], C[i]))
+    if bad.any():
+        from scipy import linalg    # only for the fallback
+
+        for i in np.flatnonzero(bad):
+            X[i] = sym(linalg.solve_discrete_lyapunov(A[i], C[i]))
     return X

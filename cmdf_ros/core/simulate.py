@@ -17,7 +17,6 @@ range (a diverging filter).
 """
 
 import numpy as np
-from scipy import stats
 
 from .actual import require_actual
 from .indices import index_recursion
@@ -190,6 +189,8 @@ class MonteCarloResult:
         Under H0 and Gaussian noise, runs * NEES is chi-square with runs * n degrees of freedom
         (the runs are independent), so the test is exact for every sensor and step.
         """
+        from scipy import stats     # here only: the plant, which simulates, never needs it
+
         n = self.errors.shape[-1]
         dof = self.runs * n
         t = self.runs * self.nees(which)

@@ -72,9 +72,9 @@ class NodeParams:
                        '0 = never.', at_least(-1))
     round_deadline: float = param(
         -1.0, 'Seconds a sensor\'s round may wait for its in-neighbours before it completes '
-              'without them (counted dropped/degraded); 0 = wait forever; -1 = auto: the step '
-              'period with timing, else 20 times the slowest recent round, at least '
-              f'{AUTO_DEADLINE_FLOOR:g} s and at most {AUTO_DEADLINE_CAP:g} s. The plant '
+              'without them (counted dropped/degraded); 0 = wait forever; -1 = auto: 20 times '
+              'the slowest recent round, at least the step period with timing (else '
+              f'{AUTO_DEADLINE_FLOOR:g} s) and at most {AUTO_DEADLINE_CAP:g} s. The plant '
               '(lockstep) and the monitor read the same value: a step missing only sensors that '
               'the others went without is settled a quarter of it after that is known.',
         _deadline)
@@ -92,9 +92,9 @@ def round_deadline(value, scenario):
     """
     Return the round deadline in seconds of a parameter value (-1 = auto, see NodeParams).
 
-    Auto is the period with timing (a dead neighbour then costs about one period: the next
-    steps start late and catch up), else AUTO_DEADLINE_FLOOR, which a sensor stretches with
-    its round times (protocol.consensus.AutoDeadline).
+    Auto starts at the period with timing (a dead neighbour then costs about one period: the
+    next steps start late and catch up), else at AUTO_DEADLINE_FLOOR; a sensor stretches it
+    with its round times (protocol.consensus.AutoDeadline).
     """
     if value >= 0:
         return float(value)

@@ -151,10 +151,10 @@ class SensorNode(common.CmdfNode):
             f'in-neighbours {list(self.neighbours)}, steps={self.steps or "unbounded"}')
 
     def _deadline(self):
-        """Return the round deadline: fixed, or (auto in plant mode) following the rounds."""
+        """Return the round deadline: fixed, or (auto) from its floor following the rounds."""
         seconds = common.round_deadline(self.cfg.round_deadline, self.scenario)
-        if self.cfg.round_deadline < 0 and self.scenario.timing is None:
-            return AutoDeadline(seconds, cap=common.AUTO_DEADLINE_CAP)
+        if self.cfg.round_deadline < 0:
+            return AutoDeadline(seconds, cap=max(common.AUTO_DEADLINE_CAP, seconds))
         return seconds
 
     # Start ----------------------------------------------------------------------------------

@@ -18,12 +18,12 @@ difference is). Start the sensors and the monitor first, on the same domain, wit
 scenario (the ``scenario`` text of its metadata) and ``-p steps:=`` the replayed steps, or
 let ``cmdf-launch SCENARIO --replay BAG`` do all of it.
 
-Limits: only bags of plant (lockstep or rate) runs: a time-triggered run (timing scenarios,
-sensors reading their drivers' topics) has no measurement topics and is refused; replaying it
-would need /clock and the drivers' messages at their stamps. No /clock is published (the
-pace is the sensors'). Faults of the recording are not replayed: a sensor killed in the
-recorded run runs through in the replay, so from that step on its estimates (and its
-neighbours') differ. A step is replayed with the first recorded measurement of each sensor.
+A bag of a time-triggered run (timing scenario) is replayed by tools.replay_timed: the
+measurement each step used, on the drivers' topics at its stamp, with a /clock that steps the
+sensors (started with ``use_sim_time`` and ``input_reliable``); --auth-key-file is not
+needed there (driver messages carry no tag). Faults of the recording are not replayed: a
+sensor killed in the recorded run runs through in the replay, so from that step on its
+estimates (and its neighbours') differ. A step is replayed with the first recorded measurement of each sensor.
 
 Exit status: 0 every step replayed (identical or not: the summary says), 1 a sensor did not
 report a step within --step-timeout or the start barrier timed out, 2 usage or an unusable
@@ -251,6 +251,17 @@ def _node_class():
     return ReplayNode
 
 
+def _recording(path, steps):
+    """Return the `Recording` of a plant run's bag, or the TimedRecording of a timing run's."""
+    from .replay_timed import TimedRecording
+    from ..protocol.bag import open_bag
+    from ..protocol.bagrecord import scenario_of
+
+    with open_bag(path) as bag:
+        timing = scenario_of(bag).timing is not None
+    return TimedRecording(path, steps) if timing else Recording(path, steps)
+
+
 def replay(args, rec, out):
     """Run the replay of `rec`; return the exit status (the summary goes to `out`)."""
     import rclpy
@@ -266,7 +277,9 @@ def replay(args, rec, out):
     from ..codec.auth import AuthKeyError
 
     try:
-        node = _node_class()(rec, args)
+        from .replay_timed import node_class, TimedRecording
+
+        node = (node_class() if isinstance(rec, TimedRecording) else _node_class())(rec, args)
         executor = make_executor()
         executor.add_node(node)
         while not node.finished and node.failure is None:
@@ -312,7 +325,7 @@ def main(argv=None):
         if args.domain_id is not None and args.domain_id > 232:
             raise CliError(f'--domain-id: must be in 0..232, got {args.domain_id}')
         try:
-            rec = Recording(args.bag, args.steps)
+            rec = _recording(args.bag, args.steps)
         except BagError as err:
             raise CliError(one_line(err)) from None
         return replay(args, rec, sys.stdout)

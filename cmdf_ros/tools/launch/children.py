@@ -131,6 +131,11 @@ def node_commands(args, scenario, record_path, auth=None, replayed=None):
     timing = scenario.timing is not None
     seed = [] if args.seed is None else ['-p', f'seed:={args.seed}']
     out = []
+    if timing and getattr(args, 'replay', None):
+        # tools.replay_timed drives /clock and the drivers' topics; simulated time stands
+        # still while the rounds run, so the round deadline is not the period's.
+        common += ['-p', 'use_sim_time:=true', '-p', 'input_reliable:=true',
+                   '-p', 'round_deadline:=5.0']
     bag = getattr(args, 'bag', None)
     # A recorder must see step 1: every node that publishes waits for its readers too.
     extra = ['-p', 'extra_readers:=1'] if bag else []
@@ -139,7 +144,8 @@ def node_commands(args, scenario, record_path, auth=None, replayed=None):
             'recorder', *(rounds + seed + ['-p', f'bag:={os.path.abspath(bag)}']))))
     replay = getattr(args, 'replay', None)
     if replay:
-        # The recorded measurements in the plant's place (tools.replay), in lockstep.
+        # The recorded measurements in the plant's place (tools.replay), in lockstep; or
+        # the drivers' and /clock of a timing run (tools.replay_timed).
         out.append(('replay', py + ['cmdf_ros.tools.replay', os.path.abspath(replay),
                                     '--steps', str(steps)]
                     + (['--namespace', args.namespace] if args.namespace else [])

@@ -212,13 +212,13 @@ def _replay_steps(args, scenario):
                           (args.restart_after is not None, '--restart-after')):
         if given:
             raise CliError(f'--replay: cannot be combined with {option}')
-    if scenario.timing is not None:
-        raise CliError('--replay: needs a plant scenario (a timing run cannot be replayed)')
     try:
         with open_bag(args.replay) as bag:
             theirs = scenario_of(bag)
             prefix = (bag.meta.get('namespace', '/') or '/').rstrip('/') + '/'
-            recorded = bag.counts.get(prefix + 's1/measurement', 0)
+            # A timing run has no measurement topics: its steps are those sensor 1 estimated.
+            leaf = 's1/measurement' if scenario.timing is None else 's1/estimate'
+            recorded = bag.counts.get(prefix + leaf, 0)
     except BagError as err:
         raise CliError(f'--replay: {one_line(err)}') from None
     if (theirs.N, theirs.n) != (scenario.N, scenario.n):
