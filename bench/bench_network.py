@@ -2,7 +2,8 @@
 """
 Throughput of the CMDF network against a bare-rclpy barrier on the same graph, same run.
 
-    python bench/bench_network.py [--steps 300] [--repeat 1] [--json]
+    python bench/bench_network.py [--steps 300] [--repeat 1] [--json] [--only 5|10]
+        [--auth-cost] [--no-auth] [--baseline DIR]
 
 Two configurations, both at L = 5: N = 5 on the case5 tree (1-2, 2-4, 3-4, 4-5) and N = 10 on
 a ring (a scenario generated in a temporary file). For each:
@@ -20,8 +21,22 @@ a ring (a scenario generated in a temporary file). For each:
 Rates are steps per second of the slowest member, from its second step to its last (the first
 step is the start barrier), measured from the sensors' own publish stamps in the record. Each
 repetition runs bare, lockstep, burst, bare, and divides by the mean of the two bare rates.
-Everything runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a free domain id per run and
-ROS_LOG_DIR in a temporary directory.
+`first step` is the time from starting cmdf-launch to the last sensor's estimate of step 1
+(the start: interpreter, imports, discovery, the barrier), from the lockstep run.
+
+Comparisons within the same run (the VM's speed drifts between runs):
+
+- ``--auth-cost``: also lockstep and burst with ``--no-auth`` (no HMAC tags), and the cost
+  of authentication as 1 - authenticated / unauthenticated steps/s;
+- ``--baseline DIR`` (repeatable): also lockstep and burst of another checkout of the
+  package (e.g. the code before a change: ``git archive HEAD | tar -x -C DIR``), run with DIR
+  as the working directory and first on PYTHONPATH, its own config/dds profile included,
+  shown under DIR's last name;
+- ``--no-auth``: every network run without authentication.
+
+The aims of issue 14 are printed after the table (not asserted). Everything runs with
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a free domain id per run and ROS_LOG_DIR in a
+temporary directory.
 """
 
 import argparse
@@ -166,9 +181,16 @@ def run_bare(scenario, steps, size, timeout, log_dir):
 
 # Network ------------------------------------------------------------------------------------
 
-def run_network(path, steps, mode, timeout, log_dir):
-    """Run cmdf-launch; return steps/s of the slowest sensor (from its publish stamps)."""
-    record = os.path.join(log_dir, f'record_{mode}.jsonl')
+def run_network(path, steps, mode, timeout, log_dir, auth=True, checkout=None):
+    """
+    Run cmdf-launch; return (steps/s of the slowest sensor, seconds to the first step).
+
+    The rate comes from the sensors' publish stamps in the record; the first step is the time
+    from starting cmdf-launch to the last sensor's estimate of step 1. `checkout`: run the
+    package of that directory instead of this one.
+    """
+    tag = ('' if auth else '_noauth') + ('' if checkout is None else '_base')
+    record = os.path.join(log_dir, f'record_{mode}{tag}.jsonl')
     domain, lock = launch.pick_domain()
     try:
         argv = [sys.executable, '-m', 'cmdf_ros.tools.launch', path, '--steps', str(steps),
@@ -176,8 +198,14 @@ def run_network(path, steps, mode, timeout, log_dir):
                 '--timeout', str(timeout)]
         if mode == 'burst':
             argv += ['--mode', 'rate', '--rate', '0']
-        res = subprocess.run(argv, env=netutil.ros_env(domain, log_dir), capture_output=True,
-                             text=True, timeout=timeout + 60)
+        if not auth:
+            argv.append('--no-auth')
+        env = netutil.ros_env(domain, log_dir)
+        if checkout is not None:
+            env['PYTHONPATH'] = checkout + os.pathsep + env['PYTHONPATH']
+        began = time.time()
+        res = subprocess.run(argv, env=env, capture_output=True, text=True,
+                             timeout=timeout + 60, cwd=checkout)
     finally:
         if lock is not None:
             lock.close()
@@ -191,7 +219,32 @@ def run_network(path, steps, mode, timeout, log_dir):
         t1 = records[0]['estimates'][key]['stamp']
         tk = records[-1]['estimates'][key]['stamp']
         rates.append((len(records) - 1) / (tk - t1))
-    return min(rates)
+    first = max(records[0]['estimates'][key]['stamp'] for key in ids) - began
+    return min(rates), first
+
+
+AIMS = {'ratio_lockstep': 0.75, 'ratio_burst': 0.85, 'first_s': 2.0, 'auth_cost': 0.05}
+"""Issue 14 (and 13, for authentication): printed beside the figures, never asserted."""
+
+
+def print_aims(results):
+    """Print each aim of issue 14 with the median reached and whether it is met."""
+    print('\naims (issue 14; not asserted):')
+    for label in dict.fromkeys(r['config'] for r in results):
+        rows = [r for r in results if r['config'] == label]
+
+        def med(key):
+            return statistics.median(r[key] for r in rows)
+        for key, text, at_most in (('ratio_lockstep', 'lockstep / bare', False),
+                                   ('ratio_burst', 'burst / bare', False),
+                                   ('first_s', 'seconds to the first step', True),
+                                   ('auth_cost', 'authentication cost (burst)', True)):
+            if key not in rows[0]:
+                continue
+            v, aim = med(key), AIMS[key]
+            met = v <= aim if at_most else v >= aim
+            print(f'  {label:16s} {text:28s} {v:6.2f} (aim {"<=" if at_most else ">="} '
+                  f'{aim:g}): {"met" if met else "NOT met"}')
 
 
 def main():
@@ -202,6 +255,13 @@ def main():
     ap.add_argument('--timeout', type=float, default=180.0)
     ap.add_argument('--json', action='store_true')
     ap.add_argument('--only', choices=('5', '10'), default=None)
+    ap.add_argument('--no-auth', action='store_true',
+                    help='run every network without authentication (cmdf-launch --no-auth)')
+    ap.add_argument('--auth-cost', action='store_true',
+                    help='also run lockstep and burst with --no-auth, same run')
+    ap.add_argument('--baseline', metavar='DIR', action='append', default=[],
+                    help='also run lockstep and burst of the checkout in DIR, same run '
+                    '(repeatable)')
     ap.add_argument('--member', type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument('--neighbours', default='', help=argparse.SUPPRESS)
     ap.add_argument('--size', type=int, default=5, help=argparse.SUPPRESS)
@@ -209,6 +269,7 @@ def main():
     if a.member is not None:
         nbrs = [int(j) for j in a.neighbours.split(',') if j]
         return member(a.member, nbrs, a.steps, L, a.size, a.timeout)
+    baselines = {os.path.basename(os.path.normpath(d)): os.path.abspath(d) for d in a.baseline}
     tmp = tempfile.mkdtemp(prefix='cmdf_bench_')
     configs = [('N=5 case5 tree', CASE5), ('N=10 ring', ring_scenario(
         os.path.join(tmp, 'ring10.yaml'), 10))]
@@ -220,30 +281,63 @@ def main():
         size = 3 + scenario.n * scenario.n + scenario.n
         rows = []
         for rep in range(a.repeat):
-            # bare, network, network, bare: the ratios use the mean of the two bare runs
-            # around them, since the shared VM's speed drifts between runs.
+            # bare, network(s), bare: the ratios use the mean of the two bare runs around
+            # them, since the shared VM's speed drifts between runs.
+            auth = not a.no_auth
             before = run_bare(scenario, a.steps, size, a.timeout, tmp)
-            lockstep = run_network(path, a.steps, 'lockstep', a.timeout, tmp)
-            burst = run_network(path, a.steps, 'burst', a.timeout, tmp)
+            lockstep, first = run_network(path, a.steps, 'lockstep', a.timeout, tmp, auth)
+            burst, _ = run_network(path, a.steps, 'burst', a.timeout, tmp, auth)
+            extra = {}
+            if a.auth_cost and auth:
+                extra['lockstep_noauth'], _ = run_network(path, a.steps, 'lockstep', a.timeout,
+                                                          tmp, False)
+                extra['burst_noauth'], _ = run_network(path, a.steps, 'burst', a.timeout, tmp,
+                                                       False)
+            for name, checkout in baselines.items():
+                extra[f'lockstep_{name}'], extra[f'first_s_{name}'] = run_network(
+                    path, a.steps, 'lockstep', a.timeout, tmp, auth, checkout)
+                extra[f'burst_{name}'], _ = run_network(path, a.steps, 'burst', a.timeout, tmp,
+                                                        auth, checkout)
             after = run_bare(scenario, a.steps, size, a.timeout, tmp)
             bare = 0.5 * (before + after)
             row = {'config': label, 'N': scenario.N, 'L': L, 'steps': a.steps, 'repeat': rep,
-                   'bare': bare, 'bare_runs': [before, after], 'lockstep': lockstep,
-                   'burst': burst, 'ratio_lockstep': lockstep / bare,
-                   'ratio_burst': burst / bare}
+                   'auth': auth, 'bare': bare, 'bare_runs': [before, after],
+                   'lockstep': lockstep, 'burst': burst, 'ratio_lockstep': lockstep / bare,
+                   'ratio_burst': burst / bare, 'first_s': first, **extra}
+            for key in ['lockstep_noauth', 'burst_noauth'] + [
+                    f'{mode}_{name}' for name in baselines for mode in ('lockstep', 'burst')]:
+                if key in row:
+                    row['ratio_' + key] = row[key] / bare
+            if 'burst_noauth' in row:
+                row['auth_cost'] = 1.0 - burst / row['burst_noauth']
+                row['auth_cost_lockstep'] = 1.0 - lockstep / row['lockstep_noauth']
             rows.append(row)
             if not a.json:
                 print(f'{label:16s} bare {bare:7.1f} steps/s ({before:.0f}, {after:.0f}) | '
                       f'network lockstep {lockstep:7.1f} ({row["ratio_lockstep"]:.2f}) | '
-                      f'burst {burst:7.1f} ({row["ratio_burst"]:.2f})', flush=True)
+                      f'burst {burst:7.1f} ({row["ratio_burst"]:.2f}) | first step '
+                      f'{first:.2f} s', flush=True)
+                if 'burst_noauth' in row:
+                    print(f'{"":16s} without auth: lockstep {row["lockstep_noauth"]:7.1f} '
+                          f'({row["ratio_lockstep_noauth"]:.2f}) | burst '
+                          f'{row["burst_noauth"]:7.1f} ({row["ratio_burst_noauth"]:.2f}) | '
+                          f'cost of auth: lockstep {100 * row["auth_cost_lockstep"]:.1f} %, '
+                          f'burst {100 * row["auth_cost"]:.1f} %', flush=True)
+                for name in baselines:
+                    print(f'{"":16s} {name + ":":13s} lockstep {row["lockstep_" + name]:7.1f} '
+                          f'({row["ratio_lockstep_" + name]:.2f}) | burst '
+                          f'{row["burst_" + name]:7.1f} ({row["ratio_burst_" + name]:.2f}) | '
+                          f'first step {row["first_s_" + name]:.2f} s', flush=True)
         results += rows
         if a.repeat > 1 and not a.json:
-            med = {key: statistics.median(r[key] for r in rows)
-                   for key in ('ratio_lockstep', 'ratio_burst')}
-            print(f'{label:16s} median ratio: lockstep {med["ratio_lockstep"]:.2f}, '
-                  f'burst {med["ratio_burst"]:.2f} over {a.repeat} runs', flush=True)
+            keys = [k for k in rows[0]
+                    if k.startswith(('ratio_', 'first_s')) or k == 'auth_cost']
+            med = ', '.join(f'{k} {statistics.median(r[k] for r in rows):.2f}' for k in keys)
+            print(f'{label:16s} medians over {a.repeat} runs: {med}', flush=True)
     if a.json:
         print(json.dumps(results))
+    else:
+        print_aims(results)
     return 0
 
 

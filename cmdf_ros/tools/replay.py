@@ -23,7 +23,8 @@ measurement each step used, on the drivers' topics at its stamp, with a /clock t
 sensors (started with ``use_sim_time`` and ``input_reliable``); --auth-key-file is not
 needed there (driver messages carry no tag). Faults of the recording are not replayed: a
 sensor killed in the recorded run runs through in the replay, so from that step on its
-estimates (and its neighbours') differ. A step is replayed with the first recorded measurement of each sensor.
+estimates (and its neighbours') differ. A step is replayed with the first recorded
+measurement of each sensor.
 
 Exit status: 0 every step replayed (identical or not: the summary says), 1 a sensor did not
 report a step within --step-timeout or the start barrier timed out, 2 usage or an unusable

@@ -8,6 +8,14 @@
   heartbeatPeriod 50 ms (default 3 s): a reliable writer announces what it has every 50 ms, so a
   lost sample is repaired in well under 0.1 s instead of about 3 s; a consensus round waiting on
   a lost message would otherwise stall the whole network for 3 s.
+
+  nackSupressionDuration 10 ms (default 0): after a sample goes out, a NACK for it is ignored
+  for 10 ms (it is still on its way). With 0, every write to every reliable reader restarts
+  the reader proxy's suppression timer, which wakes the writer's event thread once per sample
+  and reader (a futex wake and a context switch on the critical path of every round, about a
+  tenth of a sensor's CPU in the profile); with 10 ms the timer is still pending for the next
+  rounds and the write does not wake anything. A lost sample waits for a heartbeat (50 ms)
+  anyway, so repair is at most 10 ms later.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="cmdf_ros_writer" is_default_profile="true">
@@ -20,6 +28,10 @@
         <sec>0</sec>
         <nanosec>0</nanosec>
       </nackResponseDelay>
+      <nackSupressionDuration>
+        <sec>0</sec>
+        <nanosec>10000000</nanosec>
+      </nackSupressionDuration>
     </times>
   </data_writer>
   <data_reader profile_name="cmdf_ros_reader" is_default_profile="true">
