@@ -292,11 +292,17 @@ def test_bag_has_every_topic_schema_metadata_and_receive_times(case5_bag):
             # hashes against metadata.yaml's type_description_hash).
             assert c.msgdef.data and c.msgdef.format.name == 'MSG', c.topic
         times = [t for _, t, _ in reader.messages()]
+        flags = {(m.layout.dim and tuple(m.data[:2])) for c, _, raw in reader.messages()
+                 if c.topic == '/ready'
+                 for m in [reader.deserialize(raw, c.msgtype)]}
+    # One flag of every sensor and of the monitor (a latched sample may be delivered twice
+    # when a reader and a writer rematch on a starved machine).
+    assert flags == {(1.0, float(i)) for i in range(1, 6)} | {(2.0, 0.0)}, flags
     for i in range(1, 6):
         assert counts[f'/s{i}/measurement'] == STEPS and counts[f'/s{i}/estimate'] == STEPS
         assert counts[f'/s{i}/consensus'] == STEPS * 5     # L = 5 rounds
     assert counts['/truth'] == STEPS and counts['/monitor/indices'] == STEPS * 5
-    assert counts['/ready'] == 6 and counts['/monitor/steady'] == 1
+    assert 6 <= counts['/ready'] and counts['/monitor/steady'] == 1
     assert counts['/diagnostics'] >= 1
     assert before < min(times) and max(times) < after
     with open(next(bag.glob('*.mcap')), 'rb') as f:

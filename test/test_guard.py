@@ -47,6 +47,9 @@ def test_fingerprint_names_the_part_that_differs():
     assert differences(ours, fingerprint(actual)) == []
     assert differences(ours, ours[:-1]) == ['the number of sensors']
     assert differences(ours, (0.0,) * len(ours)) == []
+    # The plant runs no consensus: its L is unknown and agrees with any sensor's.
+    plant = fingerprint(s.with_L(4), runs_L=False)
+    assert differences(ours, plant) == [] and differences(plant, ours) == []
     assert np.isfinite(ours).all()
 
 

@@ -1,5 +1,7 @@
 """The ``estimate`` codec: a sensor's posterior, its protocol state and what it measured."""
 
+import math
+import struct
 from typing import NamedTuple
 
 import numpy as np
@@ -77,6 +79,13 @@ class EstimateCodec(_Codec):
         # Everything from the stamp on must be finite (step and sender are checked as ints).
         self._stamp_on = slice(HEADERS['estimate'].index('stamp'), w.body.stop)
         self._measured = w.span('y', 'innovation_cov')
+        # The fast path of serialized bytes of this writer: every value as a float at once.
+        self._unpack = struct.Struct(f'<{w.count}d').unpack_from
+        self._offset = len(w.prefix)
+        at = w.slices
+        self._at = tuple(at[lab] for lab in ('x', 'sigma_f', 'counters', 'coefficients',
+                                             'rejoin', 'health', 'missed', 'used', 'y',
+                                             'innovation', 'innovation_cov'))
 
     def _parts(self, step, sender, stamp, x, sigma_f, counters, coefficients=None,
                rejoin=(0, 0), health=0, missed=None, y=None, y_stamp=None, innovation=None,
@@ -121,8 +130,78 @@ class EstimateCodec(_Codec):
         step, sender, _ = self._wire.header(self._wire.data(msg, expect_sender), expect_sender)
         return step, sender
 
+    def decode(self, msg, expect_sender=None):
+        """Decode a message object or its serialized bytes; raise CodecError on any mismatch."""
+        values = self._values(msg, expect_sender)
+        if values is not None:
+            out = self._parse_fast(msg, values)
+            if out is not None:
+                return out
+        return self._parse(self._wire.data(msg, expect_sender), expect_sender)
+
+    def _values(self, msg, expect_sender):
+        """
+        Return every value of serialized bytes of this layout as floats, or None.
+
+        None unless the bytes have the layout's prefix and size and a plausible header (step,
+        the expected sender): the caller then takes the checked path, which names what is
+        wrong. What this accepts, that path accepts with the same result.
+        """
+        w = self._wire
+        if not (type(msg) is bytes and len(msg) == w.nbytes and msg.startswith(w.prefix)):
+            return None
+        values = self._unpack(msg, self._offset)
+        step, sender = values[0], values[1]
+        if (step >= 1 and step.is_integer() and 0 <= sender <= self.max_sender
+                and (sender == expect_sender if expect_sender is not None
+                     else sender.is_integer())):
+            return values
+        return None
+
+    def _parse_fast(self, msg, values):
+        """
+        Return the Estimate of plausible serialized bytes (`_values`), or None.
+
+        Plain floats, as `_parse` computes them (the same values, types and copies), for
+        messages every check of `_parse` accepts; None for anything else (`_parse` raises).
+        """
+        (x, sigma_f, counters, coefficients, rejoin, health, missed, used, y, innovation,
+         innovation_cov) = self._at
+        if not all(map(math.isfinite, values[self._stamp_on])):
+            return None
+        source, since = values[rejoin]
+        h = values[health.start]
+        miss = values[missed]
+        if not (source.is_integer() and 0 <= source <= self.max_sender and since.is_integer()
+                and since >= 0 and h.is_integer() and h >= 0
+                and all(v >= 0 and v.is_integer() for v in miss)):
+            return None
+        flag, y_stamp = values[used]
+        data = np.frombuffer(msg, dtype=np.float64, offset=self._offset)
+        if flag == 1.0:
+            if y_stamp < 0:
+                return None
+            m = self.m
+            measured = (data[y].copy(), y_stamp, data[innovation].copy(),
+                        data[innovation_cov].reshape(m, m).copy())
+        elif flag == 0.0 and not any(values[self._measured]):
+            measured = (None, None, None, None)
+        else:
+            return None
+        return Estimate(int(values[0]), int(values[1]), values[2], data[x].copy(),
+                        data[sigma_f].reshape(self.n, self.n).copy(),
+                        dict(zip(COUNTER_NAMES, map(int, values[counters]))),
+                        data[coefficients].copy(), (int(source), int(since)), int(h),
+                        data[missed].copy(), *measured)
+
     def decode_liveness(self, msg, expect_sender=None):
         """Return (step, sender, went_without): the header and ``missed`` only (the plant)."""
+        values = self._values(msg, expect_sender)
+        if values is not None:
+            miss = values[self._at[6]]
+            if all(v >= 0 and v.is_integer() for v in miss):
+                return (int(values[0]), int(values[1]),
+                        [i for i, v in enumerate(miss, start=1) if v])
         data = self._wire.data(msg, expect_sender)
         step, sender, _ = self._wire.header(data, expect_sender)
         return step, sender, _went_without(_missed(data[self._wire.slices['missed']], sender))

@@ -115,13 +115,25 @@ class MeasurementCodec(_Codec):
         """Prebuild the layout of sensor `sender` whose measurements have m values."""
         self.m = int(m)
         self.sender = int(sender)
-        self._wire = MEASUREMENT.resolve(m_i=self.m, tagged=tagged)
+        self._wire = w = MEASUREMENT.resolve(m_i=self.m, tagged=tagged)
+        self._unpack = struct.Struct(f'<{w.count}d').unpack_from
+        self._offset = len(w.prefix)
 
     def _parts(self, step, y):
         return (step, self.sender), y
 
     def decode(self, msg, expect_sender=None):
         """Decode; the sender must be this codec's sensor."""
+        w = self._wire
+        if type(msg) is bytes and len(msg) == w.nbytes and msg.startswith(w.prefix):
+            # The hot path (one per step): plain floats; anything else takes the checked
+            # path, which names what is wrong.
+            values = self._unpack(msg, self._offset)
+            step, sender = values[0], values[1]
+            if (step >= 1 and step.is_integer() and sender == self.sender and sender >= 0
+                    and all(map(math.isfinite, values[w.body]))):
+                y = np.frombuffer(msg, dtype=np.float64, offset=self._offset)[w.body]
+                return Measurement(int(step), self.sender, y.copy())
         return self._parse(self._wire.data(msg, self.sender), self.sender)
 
     def _parse(self, data, expect_sender):

@@ -40,12 +40,17 @@ def _hash(*values):
     return float(int.from_bytes(h.digest()[:6], 'little'))
 
 
-def fingerprint(scenario):
-    """Return the fingerprint of a scenario (with the L the node runs) as a tuple of floats."""
+def fingerprint(scenario, runs_L=True):
+    """
+    Return the fingerprint of a scenario (with the L the node runs) as a tuple of floats.
+
+    A node that runs no consensus (the plant: `runs_L` False) leaves consensus_rounds 0,
+    unknown, which compares equal to any.
+    """
     s = scenario
     timing = None if s.timing is None else (s.timing.period, s.timing.epoch)
-    parts = [_hash(s.F, s.Q_nominal), _hash(s.x0, s.P0), _hash(s.W), _hash(s.L),
-             _hash(timing)]
+    parts = [_hash(s.F, s.Q_nominal), _hash(s.x0, s.P0), _hash(s.W),
+             _hash(s.L) if runs_L else 0.0, _hash(timing)]
     parts += [_hash(sen.H, sen.R_nominal) for sen in s.sensors]
     return tuple(parts)
 
@@ -55,7 +60,7 @@ def differences(ours, theirs):
     Return the names of the parts in which two fingerprints differ ([] when equal).
 
     A fingerprint of another length is another number of sensors: ['the number of sensors'].
-    A fingerprint of zeros is unknown (a tool that does not check): [].
+    A fingerprint of zeros is unknown (a tool that does not check): []; so is a part of 0.
     """
     theirs = tuple(float(v) for v in theirs)
     if not any(theirs):
@@ -63,4 +68,4 @@ def differences(ours, theirs):
     if len(theirs) != len(ours):
         return ['the number of sensors']
     names = part_names(len(ours) - len(FIXED_PARTS))
-    return [name for name, a, b in zip(names, ours, theirs) if a != b]
+    return [name for name, a, b in zip(names, ours, theirs) if a and b and a != b]

@@ -45,6 +45,7 @@ class NetworkGuard:
             except AuthKeyError as err:
                 raise ParamError('auth_key_file', str(err)) from None
         self._forged_topics = {}
+        self._topics = {}                # publisher: its resolved topic name (`signed`)
         # (topic, by_name): topics that must have one publisher at the start; by_name counts
         # node names, not endpoints (a killed sensor's endpoints linger in the graph for
         # seconds, under the name its restart has too).
@@ -54,9 +55,10 @@ class NetworkGuard:
 
     @property
     def fingerprint(self):
-        """Return core.fingerprint of the scenario with the L this node runs."""
-        L = getattr(self, 'L', self.scenario.L)
-        return fingerprint(self.scenario.with_L(L))
+        """Return core.fingerprint of the scenario with the L this node runs (if any)."""
+        L = getattr(self, 'L', None)
+        return fingerprint(self.scenario if L is None else self.scenario.with_L(L),
+                           runs_L=L is not None)
 
     def read_flag(self, msg):
         """
@@ -137,7 +139,13 @@ class NetworkGuard:
 
     def signed(self, publisher, raw):
         """Return serialized `raw` (of a tagged codec) signed for `publisher`'s topic."""
-        return raw if self.signer is None else self.signer.sign(publisher.topic_name, raw)
+        if self.signer is None:
+            return raw
+        # The resolved name, asked of rcl once per publisher (the hot path of every round).
+        topic = self._topics.get(publisher)
+        if topic is None:
+            topic = self._topics[publisher] = publisher.topic_name
+        return self.signer.sign(topic, raw)
 
     def authentic(self, topic, raw):
         """

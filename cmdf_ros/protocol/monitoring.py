@@ -311,6 +311,7 @@ class MonitorCore:
                                          None if sigma_t is None else sigma_t[idx])
         verdicts, found = self.check.add(k, ests) if self.check else ({}, None)
         levels = np.zeros(self.N, dtype=int)
+        messages = {}
         worse = False
         for i in self.ids:
             a, s = i - 1, self.sensors[i]
@@ -326,7 +327,9 @@ class MonitorCore:
                 s.indexed = k
                 s.sigma_f_rel_err = float(rel_err[a])
                 s.max_sigma_f_rel_err = np.fmax(s.max_sigma_f_rel_err, rel_err[a])
-            levels[a] = self._verdict(s, now)[0]
+            levels[a], messages[i] = self._verdict(s, now)
+            if self.record and messages[i].startswith('overconfident'):   # as /diagnostics
+                messages[i] = self._verdict(s, now, indices.relation(*s.indices))[1]
             worse = worse or levels[a] > s.level
         stats = dict(zip(STATS_NAMES, (rel_err, sq, self.stats.mse, self.stats.nees,
                                        self.stats.nees_t, levels)))
@@ -335,6 +338,8 @@ class MonitorCore:
             health = {i: s.health for i, s in self.sensors.items() if s.health}
             mats = {key: new.get(key) for key in INDEX_KEYS}
             row = record.step_row(k, self._wall(), truth, ests, mats, stats, health, caught)
+            # Why each sensor has its level (cmdf-launch's table shows it).
+            row['status'] = {str(i): text for i, text in messages.items()}
             if verdicts:
                 row['consistency'] = record.verdict_row(verdicts)
             if found is not None:

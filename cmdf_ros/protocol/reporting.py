@@ -123,7 +123,8 @@ def verdict(*, silent='', sigma_f_error=None, sigma_f_rtol=0.0, overconfident=Fa
         shown = ', '.join(f'{k}={v}' for k, v in sorted(faults.items()))
         return WARN, f'degraded: {shown}'
     if overconfident:
-        return WARN, f'overconfident: Sigma^t is not <= Sigma^f ({relation})'
+        return WARN, 'overconfident: Sigma^t is not <= Sigma^f' + (f' ({relation})'
+                                                                   if relation else '')
     if consistency:
         return WARN, consistency
     return OK, f'ok ({relation})' if relation else 'ok'

@@ -130,6 +130,11 @@ def reasons(records, settings=None):
 
     cfg = dict(MONITOR_DEFAULTS, **(settings or {}))
     last = records[-1]
+    if isinstance(last.get('status'), dict):
+        # The monitor wrote why (records of this version): no need to rebuild it.
+        return {int(key): (int(last['stats'][key]['level']), text)
+                for key, text in sorted(last['status'].items(), key=lambda kv: int(kv[0]))
+                if last['stats'].get(key, {}).get('level') is not None}
     out = {}
     for key in sorted(last['indices'], key=int):
         level = last['stats'].get(key, {}).get('level')
