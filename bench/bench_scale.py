@@ -1,14 +1,23 @@
 """
-Benchmark of many sensors: steps/s and resident memory per sensor for N = 5, 20 and 100.
+Benchmark of many sensors: steps/s, start-up and resident memory per sensor for N = 5, 20, 100.
 
-    .venv/bin/python bench/bench_scale.py [--L 2] [--per-process 10] [--json]
+    .venv/bin/python bench/bench_scale.py [--L 2] [--per-process 10] [--only N] [--json]
+        [--baseline DIR] [--breakdown]
 
 Each configuration runs cmdf-launch in lockstep on a generated ring scenario (2-state
 constant-velocity target, test/test_scale.py's generator): N = 5 and N = 20 with one process
 per sensor, N = 100 with ``--sensors-per-process K``. While it runs, the VmRSS of every sensor
 process (/proc/<pid>/status) is sampled every 0.2 s; the table shows the peak of their sum
-divided by N, and the steps/s of the slowest sensor (from the record's publish stamps, step 1
-excluded). Not a test: the figures depend on the machine (2 shared cores here).
+divided by N and by the number of sensor processes, the steps/s of the slowest sensor (from
+the record's publish stamps, step 1 excluded) and the first step: the time from starting
+cmdf-launch to the last sensor's estimate of step 1.
+
+``--baseline DIR`` (repeatable) also runs every configuration from another checkout of the
+package (the code before a change), right after this one's, with DIR as the working directory
+and first on PYTHONPATH. ``--breakdown`` prints what one sensor process's memory is made of
+(RSS after each stage of its start, and the Python objects after the node is created,
+tracemalloc), for this checkout and every baseline. The aims of issue 14 are printed at the
+end (not asserted). Not a test: the figures depend on the machine (2 shared cores here).
 """
 
 import argparse
@@ -26,6 +35,9 @@ sys.path.insert(0, os.path.join(REPO, 'test'))
 from cmdf_ros.tools import launch  # noqa: E402
 import netutil  # noqa: E402
 from test_scale import scale_scenario  # noqa: E402
+
+AIMS = {'rss_mb_per_process': 60.0, 'first_s': 2.0, 'steps_per_s_100': 20.0}
+"""Issue 14: at most 60 MB per sensor process, N = 100 at 20 steps/s or more (not asserted)."""
 
 
 def _children(pid):
@@ -63,8 +75,8 @@ def _rss_kb(pid):
     return 0
 
 
-def run_one(N, K, L, steps, tmp, timeout):
-    """Run one configuration; return a result row."""
+def run_one(N, K, L, steps, tmp, timeout, checkout=None):
+    """Run one configuration (of this checkout, or of `checkout`); return a result row."""
     path = scale_scenario(os.path.join(tmp, f'ring{N}.yaml'), N, L, steps)
     record = os.path.join(tmp, f'rec{N}.jsonl')
     params = os.path.join(tmp, 'params.yaml')
@@ -76,9 +88,11 @@ def run_one(N, K, L, steps, tmp, timeout):
                 '--record', record, '--json', '--domain-id', str(domain), '--timeout',
                 str(timeout), '--params-file', params, '--sensors-per-process', str(K)]
         env = netutil.ros_env(domain, os.path.join(tmp, f'log{N}'))
-        began = time.monotonic()
+        if checkout is not None:
+            env['PYTHONPATH'] = checkout + os.pathsep + env['PYTHONPATH']
+        began, began_wall = time.monotonic(), time.time()
         proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)
+                                text=True, cwd=checkout)
         peak, procs = 0, 0
         while proc.poll() is None:
             sensors = [p for p in _children(proc.pid) if _is_sensor(p)]
@@ -94,9 +108,78 @@ def run_one(N, K, L, steps, tmp, timeout):
     if proc.returncode != 0:
         raise RuntimeError(f'N={N}: cmdf-launch failed ({proc.returncode}):\n{err[-2000:]}')
     result = json.loads(out)
+    with open(record) as f:
+        first_row = json.loads(f.readline())
+    first = max(e['stamp'] for e in first_row['estimates'].values()) - began_wall
     return {'N': N, 'per_process': K, 'processes': procs, 'L': L, 'steps': steps,
+            'code': 'this' if checkout is None else os.path.basename(checkout),
             'steps_per_s': result['steps_per_s'], 'rss_mb_per_sensor': peak / 1024 / N,
-            'rss_mb_total': peak / 1024, 'wall_s': seconds}
+            'rss_mb_per_process': peak / 1024 / max(procs, 1), 'rss_mb_total': peak / 1024,
+            'first_s': first, 'wall_s': seconds}
+
+
+BREAKDOWN = r'''
+import os, sys, time, tracemalloc
+def rss():
+    with open('/proc/self/status') as f:
+        return next(int(line.split()[1]) for line in f if line.startswith('VmRSS')) / 1024
+rows = [('interpreter', rss())]
+import numpy
+rows.append(('+ numpy', rss()))
+import rclpy
+rows.append(('+ import rclpy', rss()))
+rclpy.init(args=['--ros-args', '-p', 'scenario:=' + sys.argv[1], '-p', 'sensor_id:=1'])
+rows.append(('+ rclpy.init', rss()))
+from rclpy.node import Node
+bare = Node('bare', start_parameter_services=False)
+rows.append(('+ a bare Node (participant)', rss()))
+import cmdf_ros.nodes.sensor as sensor
+rows.append(('+ import cmdf_ros.nodes.sensor', rss()))
+scipy = sorted(m for m in sys.modules if m.split('.')[0] in ('scipy', 'matplotlib'))
+tracemalloc.start()
+node = sensor.SensorNode()
+rows.append(('+ SensorNode (endpoints, filter)', rss()))
+current, _ = tracemalloc.get_traced_memory()
+rows.append(('  of which Python objects (tracemalloc)', current / 2 ** 20))
+rows.append(('scipy/matplotlib modules loaded', len(scipy)))
+print(repr(rows))
+os._exit(0)
+'''
+
+
+def breakdown(tmp, checkout=None):
+    """Return [(stage, MB)] of one sensor process of this checkout or of `checkout`."""
+    path = scale_scenario(os.path.join(tmp, 'ring5.yaml'), 5, 2, 10)
+    domain, lock = launch.pick_domain()
+    try:
+        env = netutil.ros_env(domain, os.path.join(tmp, 'log_breakdown'))
+        if checkout is not None:
+            env['PYTHONPATH'] = checkout + os.pathsep + env['PYTHONPATH']
+        res = subprocess.run([sys.executable, '-c', BREAKDOWN, path], env=env, text=True,
+                             capture_output=True, timeout=120, cwd=checkout or tmp)
+    finally:
+        if lock is not None:
+            lock.close()
+    if res.returncode != 0:
+        raise RuntimeError(f'breakdown failed ({res.returncode}):\n{res.stderr[-2000:]}')
+    import ast
+    return ast.literal_eval(res.stdout.strip().splitlines()[-1])
+
+
+def print_aims(rows):
+    """Print the aims of issue 14 that this benchmark measures, with what this checkout reaches."""
+    print('\naims (issue 14; not asserted):')
+    for r in rows:
+        if r['code'] != 'this':
+            continue
+        if r['per_process'] == 1:
+            v, aim = r['rss_mb_per_process'], AIMS['rss_mb_per_process']
+            print(f'  N={r["N"]:3d}: RSS per sensor process {v:6.1f} MB (aim <= {aim:g}): '
+                  f'{"met" if v <= aim else "NOT met"}')
+        if r['N'] == 100:
+            v, aim = r['steps_per_s'], AIMS['steps_per_s_100']
+            print(f'  N=100: {v:6.1f} steps/s (aim >= {aim:g}): '
+                  f'{"met" if v >= aim else "NOT met"}')
 
 
 def main():
@@ -105,26 +188,48 @@ def main():
     ap.add_argument('--L', type=int, default=2)
     ap.add_argument('--per-process', type=int, default=10, help='K for N = 100')
     ap.add_argument('--timeout', type=float, default=240.0)
+    ap.add_argument('--only', type=int, action='append', choices=(5, 20, 100), default=[],
+                    help='run only this N (repeatable)')
+    ap.add_argument('--baseline', metavar='DIR', action='append', default=[],
+                    help='also run every configuration from the checkout in DIR (repeatable)')
+    ap.add_argument('--breakdown', action='store_true',
+                    help='print what one sensor process\'s memory is made of')
     ap.add_argument('--json', action='store_true')
     a = ap.parse_args()
     tmp = tempfile.mkdtemp(prefix='cmdf_bench_scale_')
+    codes = [None] + [os.path.abspath(d) for d in a.baseline]
+    if a.breakdown:
+        for checkout in codes:
+            stages = breakdown(tmp, checkout)
+            if not a.json:
+                print(f'memory of one sensor process ({checkout or "this checkout"}):')
+                for stage, mb in stages:
+                    print(f'  {stage:40s} {mb:7.1f}')
     rows = []
     for N, K, steps in ((5, 1, 100), (20, 1, 50), (100, a.per_process, 30)):
-        rows.append(run_one(N, K, a.L, steps, tmp, a.timeout))
-        if not a.json:
-            r = rows[-1]
-            print(f'N={N:3d} K={K:2d} ({r["processes"]:3d} sensor processes) L={a.L}: '
-                  f'{r["steps_per_s"]:7.1f} steps/s, RSS {r["rss_mb_per_sensor"]:6.1f} MB per '
-                  f'sensor ({r["rss_mb_total"]:.0f} MB in all), {r["wall_s"]:.1f} s wall',
-                  flush=True)
+        if a.only and N not in a.only:
+            continue
+        for checkout in codes:
+            rows.append(run_one(N, K, a.L, steps, tmp, a.timeout, checkout))
+            if not a.json:
+                r = rows[-1]
+                print(f'N={N:3d} K={K:2d} ({r["processes"]:3d} sensor processes) L={a.L} '
+                      f'[{r["code"]}]: {r["steps_per_s"]:7.1f} steps/s, RSS '
+                      f'{r["rss_mb_per_sensor"]:6.1f} MB per sensor, '
+                      f'{r["rss_mb_per_process"]:6.1f} per process ({r["rss_mb_total"]:.0f} MB '
+                      f'in all), first step {r["first_s"]:.2f} s, {r["wall_s"]:.1f} s wall',
+                      flush=True)
     if a.json:
         print(json.dumps(rows))
     else:
-        print('\n| N | sensors per process | processes | steps/s | RSS per sensor (MB) |')
-        print('| --- | --- | --- | --- | --- |')
+        print('\n| N | sensors per process | code | processes | steps/s | RSS per sensor (MB) '
+              '| RSS per process (MB) | first step (s) |')
+        print('| --- | --- | --- | --- | --- | --- | --- | --- |')
         for r in rows:
-            print(f'| {r["N"]} | {r["per_process"]} | {r["processes"]} | '
-                  f'{r["steps_per_s"]:.1f} | {r["rss_mb_per_sensor"]:.1f} |')
+            print(f'| {r["N"]} | {r["per_process"]} | {r["code"]} | {r["processes"]} | '
+                  f'{r["steps_per_s"]:.1f} | {r["rss_mb_per_sensor"]:.1f} | '
+                  f'{r["rss_mb_per_process"]:.1f} | {r["first_s"]:.2f} |')
+        print_aims(rows)
     return 0
 
 
