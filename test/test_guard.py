@@ -89,7 +89,8 @@ def test_a_sensor_with_another_scenario_stops_every_node(tmp_path):
         finally:
             for p in procs.values():
                 netutil.stop(p)
-    assert all(rc == 1 for rc, _, _ in done.values()), {k: v[0] for k, v in done.items()}
+    assert all(rc == 1 for rc, _, _ in done.values()), {
+        k: (rc, err[-600:]) for k, (rc, _, err) in done.items() if rc != 1}
     plant_err = done['plant'][2]
     assert ('the scenario of sensor 3 differs from that of plant' in plant_err
             and 'in sensors[3]' in plant_err), plant_err
@@ -155,3 +156,29 @@ def test_a_plant_that_gives_up_takes_every_node_with_it(tmp_path):
     assert 'start barrier timed out' in done['plant'][2]
     for name in ('monitor', 'sensor_1', 'sensor_4'):
         assert 'stopped by plant: start barrier timed out' in done[name][2], done[name]
+
+
+def test_a_failed_publish_is_logged_not_a_crash():
+    """NetworkGuard.send: Fast DDS refusing a sample (RCLError) is logged and dropped."""
+    from types import SimpleNamespace
+
+    from cmdf_ros.nodes.guard import NetworkGuard
+    from rclpy._rclpy_pybind11 import RCLError
+
+    logged = []
+
+    class Logger:
+        def error(self, text, **kwargs):
+            logged.append(text)
+
+    def refuse(msg):
+        raise RCLError('Failed to publish: cannot publish data, at ...')
+
+    node = SimpleNamespace(get_logger=Logger)
+    pub = SimpleNamespace(topic_name='/s2/consensus', publish=refuse)
+    NetworkGuard.send(node, pub, b'raw')
+    assert logged == ['/s2/consensus: a message could not be published and is lost (Failed '
+                      'to publish: cannot publish data, at ...)']
+    sent = []
+    NetworkGuard.send(node, SimpleNamespace(topic_name='/x', publish=sent.append), b'ok')
+    assert sent == [b'ok'] and len(logged) == 1

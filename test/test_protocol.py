@@ -485,12 +485,20 @@ def test_step_assembler_settles_a_step_on_the_neighbours_evidence():
     a.add_estimate(1, 1, ('e11', ()), now=0.0)
     a.add_estimate(1, 2, ('e12', (1,)), now=0.0)          # evidence about 1, who is here
     assert a.pop_ready(now=0.1, timeout=5.0) == []
-    a.add_estimate(2, 1, ('e21', ()), now=0.2)
-    a.add_estimate(2, 2, ('e22', (3,)), now=0.2)
-    a.add_truth(2, 't2', now=0.2)
-    assert a.pop_ready(now=0.2, timeout=5.0) == []         # step 1 still waits for 3
-    assert [k for k, _, _ in a.pop_ready(now=5.1, timeout=5.0)] == [1, 2]
+    assert [k for k, _, _ in a.pop_ready(now=5.1, timeout=5.0)] == [1]   # the timeout
     assert a.absent == {3: None}
+    # Evidence from the next step: 3 died after its last round of step 1, before its
+    # estimate, so nobody went without it in step 1; in step 2 sensor 2 does.
+    d = joins.StepAssembler([1, 2, 3], left_out=left_out)
+    for k in (1, 2):
+        d.add_truth(k, f't{k}', now=0.0)
+        d.add_estimate(k, 1, (f'e{k}1', ()), now=0.0)
+    d.add_estimate(1, 2, ('e12', ()), now=0.0)
+    assert d.pop_ready(now=0.1, timeout=5.0, grace=0.1) == []
+    d.add_estimate(2, 2, ('e22', (3,)), now=0.2)
+    assert d.pop_ready(now=0.2, timeout=5.0, grace=0.1) == []          # the grace
+    assert [k for k, _, _ in d.pop_ready(now=0.35, timeout=5.0, grace=0.1)] == [1, 2]
+    assert d.absent == {3: None}
     b = joins.StepAssembler([1, 2, 3], left_out=left_out)
     b.add_estimate(1, 2, ('e12', (3,)), now=0.0)
     assert b.pop_ready(now=0.0, timeout=5.0) == []         # 1 is slow: nobody missed it

@@ -134,6 +134,8 @@ class CmdfNode(NetworkGuard, Node):
     def _check_barrier(self):
         now = time.monotonic()
         if self.barrier_ready():
+            if not self.duplicates_settled(now):
+                return
             self.destroy_timer(self._barrier_timer)
             self._barrier_timer = None
             if self.refuse_duplicates():

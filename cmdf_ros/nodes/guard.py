@@ -15,6 +15,9 @@ What keeps a network to itself: authenticated traffic, one scenario, one node pe
   that no sensor waits for ever.
 """
 
+import time
+
+from rclpy._rclpy_pybind11 import RCLError
 from std_msgs.msg import String
 
 from ..codec import CodecError
@@ -26,6 +29,8 @@ from ..core.fingerprint import differences
 from ..core.fingerprint import fingerprint
 
 ABORT_TOPIC = 'abort'
+ABORT_LINGER = 10.0
+"""Seconds an aborting node waits at most for the others to match its abort message."""
 
 
 class NetworkGuard:
@@ -45,6 +50,8 @@ class NetworkGuard:
             except AuthKeyError as err:
                 raise ParamError('auth_key_file', str(err)) from None
         self._forged_topics = {}
+        self._aborting = None
+        self._barrier_open = None
         self._topics = {}                # publisher: its resolved topic name (`signed`)
         # (topic, by_name): topics that must have one publisher at the start; by_name counts
         # node names, not endpoints (a killed sensor's endpoints linger in the graph for
@@ -87,19 +94,35 @@ class NetworkGuard:
 
     def abort(self, reason):
         """Stop every node of the network: publish `reason` on `abort`, exit with status 1."""
-        if self.done.done():
+        if self.done.done() or self._aborting is not None:
             return
         self.get_logger().error(f'stopping the network: {reason}')
         self.pub_abort.publish(String(data=f'{self.get_name()}: {reason}'))
+        # Latched, but only while this node lives: it stays until every node of the network
+        # (N sensors, the monitor, itself) has matched the topic, or ABORT_LINGER has passed,
+        # so that a node still starting up (the monitor is the slowest) hears it too.
+        self._aborting = (time.monotonic(), self.create_timer(0.05, self._linger))
+
+    def _linger(self):
         from .common import flush
 
-        flush(self.pub_abort)
-        self.stop(1)
+        began, timer = self._aborting
+        if (self.pub_abort.get_subscription_count() >= self.scenario.N + 2
+                or time.monotonic() - began > ABORT_LINGER):
+            self.destroy_timer(timer)
+            flush(self.pub_abort)
+            self.stop(1)
 
     def _on_abort(self, msg):
         if self.done.done() or msg.data.startswith(f'{self.get_name()}: '):
             return
         self.get_logger().error(f'stopped by {msg.data}')
+        # Passed on (latched): a node that has not matched the first sender yet gets it from
+        # any of those that did.
+        self.pub_abort.publish(msg)
+        from .common import flush
+
+        flush(self.pub_abort)
         self.stop(1)
 
     def give_up(self, text):
@@ -110,6 +133,15 @@ class NetworkGuard:
         else:
             self.get_logger().error(text)
             self.stop(1)
+
+    exclusive_settle = 0.0
+    """Seconds the barrier stays open before the two-publisher check (discovery may lag)."""
+
+    def duplicates_settled(self, now):
+        """Tell whether `exclusive_settle` s have passed since the barrier first opened."""
+        if self._barrier_open is None:
+            self._barrier_open = now
+        return now - self._barrier_open >= self.exclusive_settle
 
     def refuse_duplicates(self):
         """At the start: refuse to run (status 1) if an exclusive topic has two publishers."""
@@ -146,6 +178,21 @@ class NetworkGuard:
         if topic is None:
             topic = self._topics[publisher] = publisher.topic_name
         return self.signer.sign(topic, raw)
+
+    def send(self, publisher, msg):
+        """
+        Publish; a failed publish is logged (throttled) and dropped, never a crash.
+
+        Fast DDS refuses a sample when a KEEP_ALL writer's history is full (a reader that
+        stopped acknowledging, e.g. a process killed mid-run): the receivers then miss it,
+        and their round deadline or the monitor's evidence rule covers the loss.
+        """
+        try:
+            publisher.publish(msg)
+        except RCLError as err:
+            self.get_logger().error(f'{publisher.topic_name}: a message could not be published '
+                                    f'and is lost ({str(err).splitlines()[0]})',
+                                    throttle_duration_sec=5.0)
 
     def authentic(self, topic, raw):
         """

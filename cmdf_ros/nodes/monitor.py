@@ -190,7 +190,7 @@ class MonitorNode(common.CmdfNode):
                         for m in (res.sigma, res.sigma_f, res.sigma_t)]
                 for i in self.core.ids:
                     a = i - 1
-                    self.pub_indices.publish(self._indices.encode_raw(
+                    self.send(self.pub_indices, self._indices.encode_raw(
                         res.k, i, *(m[a] for m in mats),
                         {name: v[a] for name, v in res.stats.items()}))
             if self._record is not None:
@@ -213,7 +213,7 @@ class MonitorNode(common.CmdfNode):
     def _publish_diagnostics(self):
         # /diagnostics is global: the namespace tells two networks of one domain apart.
         prefix = '/'.join(p for p in (self.get_namespace().strip('/'), 'cmdf') if p)
-        self.pub_diag.publish(diagnostics.array(
+        self.send(self.pub_diag, diagnostics.array(
             self.get_clock().now().to_msg(), prefix,
             self.core.statuses(time.monotonic(), self.started),
             self.core.check.status() if self.core.check else None))

@@ -72,6 +72,8 @@ class PlantNode(common.CmdfNode):
     """The simulated plant and sensors."""
 
     gives_up_for_all = True
+    # The plant starts the network: a moment for another plant's writers to be discovered.
+    exclusive_settle = 0.5
 
     def __init__(self):
         """Declare parameters, load the scenario, seed the plant, create endpoints."""
@@ -200,7 +202,7 @@ class PlantNode(common.CmdfNode):
             self.stop(1)
             return
         for pub, raw in zip(self.pubs_meas + [self.pub_truth], raws):
-            pub.publish(raw)
+            self.send(pub, raw)
         self._last_publish = time.monotonic()
         if self.lockstep and not (self.steps and k >= self.steps):
             self._next = self._prepare()

@@ -327,7 +327,7 @@ class SensorNode(common.CmdfNode):
 
     def _send_round(self, step, rnd, terms):
         # The fusion coefficients c travel with the information pair (U, V).
-        self.pub_round.publish(self.signed(
+        self.send(self.pub_round, self.signed(
             self.pub_round, self._consensus.encode_raw(step, rnd, self.sensor_id, *terms)))
         if self._kill_at == (step, rnd):
             # Acknowledged first, so the neighbours have this round and miss the next one:
@@ -356,13 +356,13 @@ class SensorNode(common.CmdfNode):
         rejoin = driver.rejoined if (driver.rejoined is not None
                                      and step == driver.rejoined[1] + 1) else (0, 0)
         y, nu, S = driver.used
-        self.pub_estimate.publish(self.signed(self.pub_estimate, self._estimate.encode_raw(
+        self.send(self.pub_estimate, self.signed(self.pub_estimate, self._estimate.encode_raw(
             step, self.sensor_id, time.time(), x, P, counters, driver.coefficients, rejoin,
             health, driver.missed, y=y, y_stamp=self._stamps.pop(step, None), innovation=nu,
             innovation_cov=S)))
         if self.pub_odometry is not None:
-            self.pub_odometry.publish(codec.odometry(self.timing.end_stamp(step), x, P,
-                                                     self.scenario.output))
+            self.send(self.pub_odometry, codec.odometry(self.timing.end_stamp(step), x, P,
+                                                        self.scenario.output))
         faults = self.driver.counters.faults()
         if faults != self._faults_logged:
             # Dropped input (stale, duplicate, foreign, malformed ...): logged, throttled.

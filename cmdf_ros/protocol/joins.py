@@ -175,7 +175,14 @@ class StepAssembler:
         if self._left_out is None or not self.has_truth(k) or not ests or now is None:
             return False
         missing = {i for i in self._expected(k) if i not in ests}
-        return self._evidence.held(k, not missing - self.went_without(ests), now, grace)
+        unexplained = missing - self.went_without(ests)
+        if unexplained:
+            # A sensor that died after its last round of k but before its estimate left no
+            # trace in k; its neighbours go without it in k + 1: evidence for k too.
+            for later, got in self._estimates.items():
+                if later > k:
+                    unexplained -= self.went_without(got)
+        return self._evidence.held(k, not unexplained, now, grace)
 
     def settling(self):
         """Tell whether the next step waits only for the grace of its evidence to pass."""
