@@ -385,8 +385,10 @@ def test_neighbour_late_mid_step_costs_one_deadline_and_is_reported_as_missed():
     A neighbour that sent round 0 and then went quiet: one deadline in the step, not L - 1.
 
     Round 1 waits for 3 until the deadline; round 2 is mixed as soon as 1's pair is in (3 is
-    not waited for again in this step); `missed` counts the rounds 3 was left out of, and it
-    is waited for again in the next step (it spoke in this one, so it is not absent).
+    not waited for again in this step); `missed` counts the rounds 3 was left out of. It is
+    absent: if it said nothing more it would not be waited for in step 2 either (one
+    deadline, once, for a sensor that died mid-step); its late round-1 pair brings it back
+    from step 2 on.
     """
     d, sent, estimates, now = _single(L=3)
     d.on_measurement(1, np.array([0.5]))
@@ -398,7 +400,9 @@ def test_neighbour_late_mid_step_costs_one_deadline_and_is_reported_as_missed():
     now[0] = 1.5
     assert d.check_deadline() and sent[-1] == (1, 2)
     d.on_round(1, 2, 1, _pair())              # no second deadline
-    assert estimates == [1] and d.absent == {}
+    assert estimates == [1] and d.absent == {3: None}
+    d.on_round(1, 1, 3, _pair())              # late, not dead: stale, but it is back
+    assert d.counters['stale'] == 1 and d.absent == {3: 2}
     assert d.missed.tolist() == [0.0, 0.0, 2.0]
     assert d.counters['dropped'] == 1 and d.counters['degraded'] == 2
     d.on_measurement(2, np.array([0.4]))
@@ -553,9 +557,8 @@ def test_a_leaf_whose_only_neighbour_is_gone_runs_its_rounds_alone():
     assert d.check_deadline()                 # 2 sent round 0, then went quiet
     assert estimates == [1] and sent == [(1, 0), (1, 1), (1, 2)]
     assert d.missed.tolist() == [0.0, 2.0, 0.0]
-    d.on_measurement(2, np.array([0.4]))
-    now[0] = 4.0
-    assert d.check_deadline() and d.absent == {2: None}
-    assert estimates == [1, 2]
-    d.on_measurement(3, np.array([0.3]))      # 2 absent: step 3 runs through at once
+    assert d.absent == {2: None}              # one deadline, once
+    d.on_measurement(2, np.array([0.4]))      # 2 absent: step 2 runs through at once
+    assert estimates == [1, 2] and d.missed.tolist() == [0.0, 3.0, 0.0]
+    d.on_measurement(3, np.array([0.3]))
     assert estimates == [1, 2, 3] and d.missed.tolist() == [0.0, 3.0, 0.0]

@@ -81,12 +81,11 @@ class ConsensusDriver:
     missing weight moves to the sensor itself, so the weights still sum to 1); 0 waits forever.
     An `AutoDeadline` in its place adapts it to the round times this sensor measures.
 
-    Liveness: an in-neighbour missing at a deadline is not waited for in the rest of the
-    running step (so a neighbour dying mid-step costs one deadline, not one per round left).
-    If no message of the running step came from it at all it is marked *absent*: from then on
-    every round mixes without waiting for it (its weight folded into the self weight, counted
-    as ``degraded``) until a message from it arrives, after which it is waited for again from
-    the next step on (`absent`). `missed` is, per sensor id - 1, the number of rounds of the
+    Liveness: an in-neighbour missing at a deadline is marked *absent*: from then on every
+    round mixes without waiting for it (its weight folded into the self weight, counted as
+    ``degraded``), in the rest of the running step and after, until a message from it
+    arrives; it is then waited for again from the next step that starts after that message
+    (`absent`). So a neighbour dying mid-step costs one deadline, once. `missed` is, per sensor id - 1, the number of rounds of the
     last finished step in which that in-neighbour's terms were replaced by the own ones.
 
     Fusion coefficients: every round message is a `RoundTerms` (U, V, c) with c the sender's
@@ -265,8 +264,10 @@ class ConsensusDriver:
         missing = [j for j in self.neighbours if j in self._expected and j not in slot]
         self.counters.inc('dropped', len(missing))
         for j in missing:
-            if self._heard.get(j, 0) < self.step:
-                self.absent[j] = None         # nothing at all from it in this step
+            # Absent (not waited for, in this step or the next) until it speaks again: a
+            # neighbour that died mid-step then costs one deadline, not one per step; a slow
+            # one is waited for again from the step after its late message (on_round).
+            self.absent[j] = None
         # Neither the absent nor the late are waited for in the rounds left of this step: a
         # neighbour that died after sending round r then costs one deadline, not L - r.
         self._expected = self._expected.difference(missing)
