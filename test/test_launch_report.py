@@ -326,3 +326,21 @@ def test_after_run_tidies_the_run_folder(tmp_path, capsys, status, keep_logs, li
         assert out == ''
     if not lines and status == EXIT_OK:
         assert 'cmdf-launch: error: the monitor wrote no step' in err
+
+
+def test_the_slim_record_gives_the_same_table(tmp_path):
+    """read_record_slim (what cmdf-launch reads without --plot): the same rows and reasons."""
+    from cmdf_ros.protocol.record import read_record
+    from cmdf_ros.protocol.record import read_record_slim
+
+    path = tmp_path / 'rec.jsonl'
+    path.write_text(''.join(json.dumps(r) + '\n' for r in _records(40)))
+    full, slim = read_record(path), read_record_slim(path)
+    assert len(slim) == len(full) == 40
+    assert slim[0] == full[0] and slim[-1] == full[-1]
+    assert 'indices' not in slim[5] and 'x' not in next(iter(slim[5]['estimates'].values()))
+    events = {3: ['killed@5']}
+    assert (report.summary_rows(slim[-1], events, slim)
+            == report.summary_rows(full[-1], events, full))
+    assert report.reasons(slim) == report.reasons(full)
+    assert report.steps_per_s(slim) == report.steps_per_s(full)

@@ -122,6 +122,41 @@ def read_record(path):
         return [json.loads(line) for line in f if line.strip()]
 
 
+_SLIM_ESTIMATE = ('stamp', 'counters', 'missed', 'rejoin')
+
+
+def read_record_slim(path):
+    """
+    Return the record's lines without their matrices, except the first and the last (whole).
+
+    What a summary of a long run needs (cmdf-launch's table: stamps, counters, statuses,
+    consistency verdicts) in a few hundred bytes a line instead of kilobytes: 20 000 steps
+    of cv2d are about 200 MB of JSON, 800 MB as dicts.
+    """
+    out = []
+    last = None
+    with open(path, encoding='utf-8') as f:
+        for line in f:
+            if not line.strip():
+                continue
+            if last is not None:
+                out.append(_slim(last) if out else last)
+            last = json.loads(line)
+    if last is not None:
+        out.append(last)
+    return out
+
+
+def _slim(row):
+    keep = {key: row[key] for key in ('k', 'stamp', 'stats', 'status', 'health', 'consistency')
+            if key in row}
+    keep['estimates'] = {i: {key: e.get(key) for key in _SLIM_ESTIMATE}
+                         for i, e in row.get('estimates', {}).items()}
+    keep['late_estimates'] = {i: [{'k': e.get('k')} for e in got]
+                              for i, got in row.get('late_estimates', {}).items()}
+    return keep
+
+
 class RecordTail:
     """Follow a record file while it is written: count lines, keep the last one."""
 

@@ -19,6 +19,7 @@ from .. import plots
 from ..cli import CliError, EXIT_FAILED, EXIT_OK, float_at_least, int_at_least, one_line
 from ..cli import Parser
 from ...protocol.record import read_record
+from ...protocol.record import read_record_slim
 
 _NAMESPACE = re.compile(r'^(/[A-Za-z_][A-Za-z0-9_]*)+$')
 
@@ -299,7 +300,9 @@ def _after_run(args, checked, result):
     """Report a finished run; remove its run folder unless --keep-logs or it failed."""
     status = result.status
     try:
-        records = read_record(result.record_path) if result.tail.count else []
+        # The figure needs every matrix; the table only the first and last rows whole.
+        read = read_record if args.plot else read_record_slim
+        records = read(result.record_path) if result.tail.count else []
         if not records and result.status == EXIT_OK:
             raise CliError('the monitor wrote no step', EXIT_FAILED)
         if records:
