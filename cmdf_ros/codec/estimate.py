@@ -44,7 +44,12 @@ class Estimate(NamedTuple):
 
 
 def _went_without(missed):
-    return [] if missed is None else (np.flatnonzero(missed) + 1).tolist()
+    if missed is None:
+        return []
+    # Plain floats: several times faster than np.flatnonzero at these sizes, the same ids.
+    values = (missed.tolist() if type(missed) is np.ndarray and missed.ndim == 1
+              else np.ravel(missed).tolist())
+    return [i for i, v in enumerate(values, start=1) if v]
 
 
 def _missed(data, sender):

@@ -161,10 +161,29 @@ class TruthCodec(_Codec):
         self.n = int(n)
         self.ms = tuple(int(m) for m in ms)
         self._N = len(self.ms)
-        self._wire = TRUTH.resolve(n=self.n, ms=self.ms)
+        self._wire = w = TRUTH.resolve(n=self.n, ms=self.ms)
+        self._unpack = struct.Struct(f'<{w.count}d').unpack_from
+        self._offset = len(w.prefix)
+        self._x = w.slices['x']
+        self._ys = tuple(w.slices[f'y{i}'] for i in range(1, self._N + 1))
 
     def _parts(self, step, x, ys):
         return ((step, self._N), x, *ys)
+
+    def decode(self, msg, expect_sender=None):
+        """Decode a message object or its serialized bytes; raise CodecError on any mismatch."""
+        w = self._wire
+        if type(msg) is bytes and len(msg) == w.nbytes and msg.startswith(w.prefix):
+            # The monitor's hot path (one per step): plain floats; anything else takes the
+            # checked path, which names what is wrong.
+            values = self._unpack(msg, self._offset)
+            step = values[0]
+            if (step >= 1 and step.is_integer() and values[1] == self._N
+                    and all(map(math.isfinite, values[w.body]))):
+                data = np.frombuffer(msg, dtype=np.float64, offset=self._offset)
+                return Truth(int(step), data[self._x].copy(),
+                             tuple(data[sl].copy() for sl in self._ys))
+        return super().decode(msg, expect_sender)
 
     def _parse(self, data, expect_sender):
         w = self._wire
