@@ -266,8 +266,8 @@ def test_a_node_that_is_done_exits_even_if_shutdown_hangs():
 
 def test_a_float_parameter_takes_an_integer_and_a_wrong_type_is_named():
     """`-p round_deadline:=5` is 5.0; a string or a float for an integer is refused by name."""
-    from cmdf_ros.nodes.common import _typed
-    from cmdf_ros.nodes.common import ParamError
+    from cmdf_ros.nodes.params import _typed
+    from cmdf_ros.nodes.params import ParamError
 
     assert _typed('round_deadline', 5, float) == 5.0
     assert isinstance(_typed('round_deadline', 5, float), float)

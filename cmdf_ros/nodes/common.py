@@ -17,6 +17,8 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
+from rclpy.clock import Clock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.qos import HistoryPolicy
@@ -108,7 +110,18 @@ class CmdfNode(NetworkGuard, Node):
         self.flushed = ()
         self._wait = None
         self._barrier_timer = None
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.guard_setup()
+
+    def wall_timer(self, period, callback):
+        """
+        Return a timer on the steady (wall) clock, whatever use_sim_time says.
+
+        For the node's own housekeeping (the start barrier, deadlines, diagnostics): with
+        use_sim_time a ROS-clock timer stands still while /clock does (cmdf-replay holds it
+        while the nodes start), and a deadline measured in wall seconds must be checked so.
+        """
+        return self.create_timer(period, callback, clock=self._steady)
 
     @property
     def started(self):
@@ -118,7 +131,7 @@ class CmdfNode(NetworkGuard, Node):
     def wait_for_start(self, timeout):
         """Check the start barrier every BARRIER_PERIOD until it opens (or `timeout` s pass)."""
         self._wait = start_wait(timeout)
-        self._barrier_timer = self.create_timer(BARRIER_PERIOD, self._check_barrier)
+        self._barrier_timer = self.wall_timer(BARRIER_PERIOD, self._check_barrier)
 
     def barrier_ready(self):
         """Tell whether the node may start (hook: every endpoint matched by default)."""

@@ -101,7 +101,7 @@ class NetworkGuard:
         # Latched, but only while this node lives: it stays until every node of the network
         # (N sensors, the monitor, itself) has matched the topic, or ABORT_LINGER has passed,
         # so that a node still starting up (the monitor is the slowest) hears it too.
-        self._aborting = (time.monotonic(), self.create_timer(0.05, self._linger))
+        self._aborting = (time.monotonic(), self.wall_timer(0.05, self._linger))
 
     def _linger(self):
         from .common import flush

@@ -104,10 +104,10 @@ class MonitorNode(common.CmdfNode):
         self.barrier.expect(common.INDICES_TOPIC + ' readers',
                             self.pub_indices.get_subscription_count, cfg.indices_subscribers)
         self.wait_for_start(cfg.ready_timeout)
-        self.create_timer(cfg.diagnostics_period, self._on_diag_timer)
+        self.wall_timer(cfg.diagnostics_period, self._on_diag_timer)
         # A step settled on the neighbours' evidence goes out when its grace has passed, even
         # if no further message comes to trigger it.
-        self.create_timer(max(0.01, self.core.grace / 2), self._on_settle_timer)
+        self.wall_timer(max(0.01, self.core.grace / 2), self._on_settle_timer)
         self.get_logger().info(f'monitor of {scenario.name}: N={N}, n={n}, L={self.L}, '
                                f'steps={self.steps or "unbounded"}')
 

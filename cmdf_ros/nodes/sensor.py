@@ -227,7 +227,7 @@ class SensorNode(common.CmdfNode):
             # A tenth of the deadline: late by at most that (the monitor's grace for its
             # evidence, round_deadline / 4, must cover it); cheap next to a round.
             period = max(0.01, deadline / 10)
-            self.create_timer(period, self.driver.check_deadline)
+            self.wall_timer(period, self.driver.check_deadline)
 
     # Hot path -------------------------------------------------------------------------------
 
@@ -266,8 +266,8 @@ class SensorNode(common.CmdfNode):
                 self.get_logger().info(
                     f'rejoining at step {driver.joining}: waiting for an estimate of '
                     f'in-neighbours {list(self.neighbours)}')
-                self._rejoin_timer = self.create_timer(max(self.cfg.rejoin_timeout, 0.01),
-                                                       self._rejoin_fallback)
+                self._rejoin_timer = self.wall_timer(max(self.cfg.rejoin_timeout, 0.01),
+                                                     self._rejoin_fallback)
         elif driver.finished or driver.busy:
             self._drop_neighbour_estimates()
 

@@ -69,8 +69,8 @@ class StartFlags:
         if now <= 0.0:
             self.node.get_logger().info('waiting for the clock (/clock, use_sim_time)',
                                         throttle_duration_sec=5.0)
-            timer = self.node.create_timer(0.05, lambda: (self.node.destroy_timer(timer),
-                                                          self.ready()))
+            timer = self.node.wall_timer(0.05, lambda: (self.node.destroy_timer(timer),
+                                                        self.ready()))
             return None
         self.ready_step = self.timing.step_of(now) + START_MARGIN
         if self._on_ready is not None:
