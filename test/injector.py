@@ -82,6 +82,7 @@ class Injector(Node):
         self.meas = {s.id: codec.MeasurementCodec(s.m, s.id) for s in scenario.sensors}
         self.meas_wide = {s.id: codec.MeasurementCodec(s.m + 1, s.id) for s in scenario.sensors}
         self.ready = set()
+        self.ready_since = None
         self.sub_ready = self.create_subscription(Float64MultiArray, common.READY_TOPIC,
                                                   self._on_ready, common.LATCHED_READER)
         self.pubs_cons = {}
@@ -98,6 +99,7 @@ class Injector(Node):
         if role == codec.ROLE_SENSOR:
             self.ready.add(sender)
         if len(self.ready) == self.N and not hasattr(self, 'subs'):
+            self.ready_since = time.monotonic()
             self._create_spies()
 
     def _create_spies(self):
@@ -127,9 +129,9 @@ class Injector(Node):
 
     def _spy(self, i, leaf):
         def callback(raw):
-            # Real traffic: remember it for replays, follow the step.
-            # Our own messages come back too (same participant): only what decodes and can
-            # be real (round < L, at most one step ahead of the traffic seen) counts.
+            # Real traffic: remember it for replays, follow the step. Our own messages come
+            # back too (same participant): those we sent (by their bytes) do not count; nor
+            # what cannot be real (round >= L). The spies may match after the first steps.
             if hash(raw) in self._own:
                 return
             if not self.pubs_cons:
@@ -142,7 +144,7 @@ class Injector(Node):
                     step, ok = self.meas[i].decode(raw).step, True
             except codec.CodecError:
                 return
-            if not ok or step > self.k_seen + 1:
+            if not ok:
                 return
             self.real_last[(leaf, i)] = raw
             if len(self.replay) < 4096:
@@ -165,7 +167,7 @@ class Injector(Node):
         if self.only and not any(kind.startswith(o) for o in self.only):
             return
         pub.publish(msg)
-        if self.forge and isinstance(msg, bytes):
+        if isinstance(msg, bytes):
             self._own.add(hash(msg))
         self.sent[kind] = self.sent.get(kind, 0) + 1
 
@@ -345,6 +347,9 @@ def main():
                 last_step, last_change = node.k_seen, time.monotonic()
             elif last_step and time.monotonic() - last_change > 5.0:
                 break                               # the network has finished
+            elif not last_step and node.ready_since is not None and (
+                    time.monotonic() - node.ready_since > 30.0):
+                break                               # ready, but no traffic ever seen
         for pub in (list(node.pubs_cons.values()) + list(node.pubs_meas.values())
                     + list(getattr(node, 'pubs_est', {}).values())):
             pub.wait_for_all_acked(rclpy.duration.Duration(seconds=2.0))

@@ -27,6 +27,10 @@ pytestmark = pytest.mark.network
 HERE = os.path.dirname(os.path.abspath(__file__))
 INJECTOR = os.path.join(HERE, 'injector.py')
 RUN_TIMEOUT = 150.0
+# Rate mode for the injected runs: a lockstep run of 60 steps can be over before the
+# injector's readers have matched (it creates them once every sensor is ready), and then
+# nothing is injected; the estimates of the two modes are the same.
+RATE = ['--mode', 'rate', '--rate', '15']
 
 MODULES = {
     'plant': ['cmdf_ros.nodes.plant'],
@@ -38,12 +42,12 @@ MODULES = {
 
 # Injected traffic -----------------------------------------------------------------------------
 
-def _launch(tmp_path, tag, dom, steps, seed, injector_count=0, auth=False):
+def _launch(tmp_path, tag, dom, steps, seed, injector_count=0, auth=False, extra=()):
     """Run cv2d under cmdf-launch (with the injector beside it); return (records, report)."""
     record = tmp_path / f'{tag}.jsonl'
     env = netutil.ros_env(dom, tmp_path / f'log_{tag}')
     argv = netutil.launch_argv('cv2d', steps, record, dom, seed=seed, timeout=RUN_TIMEOUT,
-                               extra=[] if auth else ['--no-auth'])
+                               extra=([] if auth else ['--no-auth']) + list(extra))
     procs = []
     try:
         if injector_count:
@@ -82,10 +86,11 @@ def test_injected_bad_traffic_changes_no_estimate(tmp_path):
     steps, seed, count = 60, 21, 3000
     scenario = load_scenario(netutil.scenario_path('cv2d'))
     with netutil.domain() as dom:
-        clean, _ = _launch(tmp_path, 'clean', dom, steps, seed)
+        clean, _ = _launch(tmp_path, 'clean', dom, steps, seed, extra=RATE)
     with netutil.domain() as dom:
         began = time.monotonic()
-        dirty, report = _launch(tmp_path, 'dirty', dom, steps, seed, injector_count=count)
+        dirty, report = _launch(tmp_path, 'dirty', dom, steps, seed, injector_count=count,
+                                extra=RATE)
         seconds = time.monotonic() - began
     assert report['total'] >= 2000, report
     netutil.check_against_core(dirty, scenario, steps)
@@ -125,10 +130,10 @@ def test_forged_traffic_changes_no_estimate(tmp_path):
     steps, seed, count = 60, 23, 2000
     scenario = load_scenario(netutil.scenario_path('cv2d'))
     with netutil.domain() as dom:
-        clean, _ = _launch(tmp_path, 'clean', dom, steps, seed, auth=True)
+        clean, _ = _launch(tmp_path, 'clean', dom, steps, seed, auth=True, extra=RATE)
     with netutil.domain() as dom:
         dirty, report = _launch(tmp_path, 'forged', dom, steps, seed, injector_count=count,
-                                auth=True)
+                                auth=True, extra=RATE)
     assert report['total'] >= 1000, report
     assert {'forged_untagged', 'forged_zero_tag', 'forged_other_key', 'forged_measurement',
             'forged_estimate', 'forged_moved'} <= set(report['kinds']), report

@@ -86,6 +86,10 @@ def listener(args):
         out['receive_s'] = time.monotonic() - t1
     out['received'] = [int(s.split(':', 1)[0]) for s in got]
     out['sizes'] = sorted({len(s) for s in got})
+    if matched:
+        # Node names travel on their own (ros_discovery_info) and may come after the
+        # endpoints: give them a moment once the talker is matched.
+        _spin_until(node, lambda: 'netns_talker' in node.get_node_names(), 5.0)
     out['nodes'] = sorted(n for n in node.get_node_names() if n != 'netns_listener')
     print(json.dumps(out), flush=True)
     node.destroy_node()
