@@ -27,9 +27,9 @@ pytestmark = pytest.mark.network
 HERE = os.path.dirname(os.path.abspath(__file__))
 INJECTOR = os.path.join(HERE, 'injector.py')
 RUN_TIMEOUT = 150.0
-# Rate mode for the injected runs: a lockstep run of 60 steps can be over before the
-# injector's readers have matched (it creates them once every sensor is ready), and then
-# nothing is injected; the estimates of the two modes are the same.
+# Rate mode for the forged run: dropping forged traffic costs the sensors next to nothing, and
+# a lockstep run of 60 steps can be over before the injector's readers have matched (it
+# creates them once every sensor is ready); the estimates of the two modes are the same.
 RATE = ['--mode', 'rate', '--rate', '15']
 
 MODULES = {
@@ -83,14 +83,17 @@ def test_injected_bad_traffic_changes_no_estimate(tmp_path):
     sent: well-formed messages of current or future steps on a real sensor's topic, which
     nothing can tell from the real ones without authentication (the next test).
     """
-    steps, seed, count = 60, 21, 3000
+    # Lockstep: every sensor is within a step of the traffic the injector sees, so what it
+    # sends as stale is stale for all (in rate mode a lagging sensor may still be at that
+    # step: then it is a well-formed forged message, the next test's case). 200 steps, so
+    # that the run does not end before the injector's readers have matched.
+    steps, seed, count = 200, 21, 3000
     scenario = load_scenario(netutil.scenario_path('cv2d'))
     with netutil.domain() as dom:
-        clean, _ = _launch(tmp_path, 'clean', dom, steps, seed, extra=RATE)
+        clean, _ = _launch(tmp_path, 'clean', dom, steps, seed)
     with netutil.domain() as dom:
         began = time.monotonic()
-        dirty, report = _launch(tmp_path, 'dirty', dom, steps, seed, injector_count=count,
-                                extra=RATE)
+        dirty, report = _launch(tmp_path, 'dirty', dom, steps, seed, injector_count=count)
         seconds = time.monotonic() - began
     assert report['total'] >= 2000, report
     netutil.check_against_core(dirty, scenario, steps)
