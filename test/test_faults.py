@@ -366,10 +366,11 @@ def test_a_sensor_killed_from_outside_is_a_fault_not_the_end(tmp_path, restart):
     params = tmp_path / 'faults.yaml'
     params.write_text(PARAMS)
     record = tmp_path / 'rec.jsonl'
-    extra = ['--params-file', str(params)]
+    # At 10 steps/s the run lasts long enough for the kill to land mid-run (a lockstep run
+    # of 60 steps can be over first) and for a new process to start and rejoin.
+    extra = ['--params-file', str(params), '--mode', 'rate', '--rate', '10']
     if restart:
-        # At 10 steps/s the run lasts long enough for the new process to start and rejoin.
-        extra += ['--restart-after', '0.5', '--mode', 'rate', '--rate', '10']
+        extra += ['--restart-after', '0.5']
     with netutil.domain() as dom:
         env = netutil.ros_env(dom, tmp_path / 'log')
         proc = netutil.start(netutil.launch_argv(name, steps, record, dom, timeout=TIMEOUT,
