@@ -145,6 +145,10 @@ class CmdfNode(NetworkGuard, Node):
         """Run once when the barrier opens (hook)."""
 
     def _check_barrier(self):
+        if self._barrier_timer is None:
+            # Opened already: a tick that was queued before the timer was destroyed (the
+            # EventsExecutor may still deliver it) must not start the node twice.
+            return
         now = time.monotonic()
         if self.barrier_ready():
             if not self.duplicates_settled(now):
