@@ -7,11 +7,14 @@ One network, one scenario, one node per role: fingerprints, duplicates, giving u
 - a second plant started beside a running network refuses to start, naming both nodes, and
   the network finishes undisturbed;
 - a plant that gives up at its start barrier takes the sensors and the monitor with it: no
-  process is left behind.
+  process is left behind;
+- a tool reading every estimate topic does not stand in for the missing monitor: the
+  sensors' barriers name the monitor and never open.
 """
 
 from dataclasses import replace
 import os
+import re
 import sys
 import time
 
@@ -156,6 +159,55 @@ def test_a_plant_that_gives_up_takes_every_node_with_it(tmp_path):
     assert 'start barrier timed out' in done['plant'][2]
     for name in ('monitor', 'sensor_1', 'sensor_4'):
         assert 'stopped by plant: start barrier timed out' in done[name][2], done[name]
+
+
+STAND_IN = """
+import sys, time
+import rclpy
+from cmdf_ros.nodes.common import RELIABLE_ALL
+from std_msgs.msg import Float64MultiArray
+rclpy.init()
+node = rclpy.create_node('monitor')
+subs = [node.create_subscription(Float64MultiArray, f's{i}/estimate', lambda m: None,
+                                 RELIABLE_ALL) for i in range(1, 6)]
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.1)
+"""
+
+
+@pytest.mark.network
+def test_a_tool_on_the_estimates_does_not_stand_in_for_the_monitor(tmp_path):
+    """
+    No monitor, but a node named monitor reads every estimate: the sensors do not start.
+
+    Counted, its readers gave each sensor its two (plant and "monitor"); named, the monitor
+    is the node that publishes the indices, and the sensors' barriers wait for it.
+    """
+    path = netutil.scenario_path('case5')
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        procs = {'stand_in': netutil.start([sys.executable, '-c', STAND_IN, '40'], env),
+                 'plant': netutil.start(_node('plant', path, 'plant', '-p',
+                                              'ready_timeout:=30.0'), env)}
+        for i in range(1, 6):
+            procs[f'sensor_{i}'] = netutil.start(
+                _node('sensor', path, f'sensor_{i}', '-p', f'sensor_id:={i}',
+                      '-p', 'ready_timeout:=8.0'), env)
+        try:
+            done = {name: netutil.finish(procs[name], 40)
+                    for name in procs if name.startswith('sensor')}
+        finally:
+            for p in procs.values():
+                netutil.stop(p)
+    for name, (rc, _, err) in done.items():
+        assert rc == 1, (name, rc, err[-800:])
+        i = name.split('_')[1]
+        # The count was met (plant, stand-in and the neighbours, which read estimates for a
+        # rejoin) but the monitor is named as missing.
+        assert re.search(rf's{i}/estimate \([2-9]/2; not yet the monitor\)', err), (
+            name, err[-800:])
+        assert 'ready after' not in err, (name, err[-800:])
 
 
 def test_a_failed_publish_is_logged_not_a_crash():

@@ -249,6 +249,13 @@ def test_endpoint_barrier_and_ready_flags():
     counts['a'] = 2
     assert b.ready() and b.missing() == []
     assert startup.EndpointBarrier().ready()
+    # Enough readers, but not the named peer: not ready, and the peer is named.
+    absent = ['the monitor']
+    b.expect('s1/estimate', lambda: 2, 2, lambda: absent)
+    assert not b.ready()
+    assert b.missing() == ['s1/estimate (2/2; not yet the monitor)']
+    absent.clear()
+    assert b.ready() and b.missing() == []
     flags = startup.ReadyFlags([1, 2], monitor=True)
     assert flags.add('sensor', 1) and not flags.add('sensor', 1)
     assert not flags.add('sensor', 7)

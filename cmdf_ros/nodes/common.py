@@ -86,6 +86,21 @@ def sensor_topic(i, leaf):
     return f's{int(i)}/{leaf}'
 
 
+# The roles of the network's nodes, for NetworkGuard.absent_readers: who, and the topic that
+# node alone publishes (names are the user's to choose; what a node publishes is not).
+MONITOR_ROLE = ('the monitor', INDICES_TOPIC)
+
+
+def plant_role(i):
+    """Return the role of the plant that measures for sensor i."""
+    return ('the plant', sensor_topic(i, 'measurement'))
+
+
+def sensor_role(j):
+    """Return the role of sensor j."""
+    return (f'sensor {int(j)}', sensor_topic(j, 'estimate'))
+
+
 class CmdfNode(NetworkGuard, Node):
     """
     What every cmdf_ros node shares: parameters, scenario, start barrier, done and stop.

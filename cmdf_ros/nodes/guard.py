@@ -11,6 +11,8 @@ What keeps a network to itself: authenticated traffic, one scenario, one node pe
   ``abort`` message naming the sender and the parts that differ);
 - at the start barrier, a topic in `exclusive` with more than one publisher (a second
   plant, a second sensor with one id) makes this node refuse to start, naming the nodes;
+  and `absent_readers` names the nodes of the network an endpoint still waits for, so that
+  a tool reading a topic cannot stand in for the plant, the monitor or a neighbour;
 - the plant and the monitor (`gives_up_for_all`) abort the network when they give up, so
   that no sensor waits for ever.
 """
@@ -29,8 +31,13 @@ from ..core.fingerprint import differences
 from ..core.fingerprint import fingerprint
 
 ABORT_TOPIC = 'abort'
-ABORT_LINGER = 10.0
-"""Seconds an aborting node waits at most for the others to match its abort message."""
+ABORT_LINGER = 30.0
+"""
+Seconds an aborting node waits at most for the others to match its abort message.
+
+It waits only as long as some node of the network has not matched the topic yet: on a
+loaded machine the monitor (scipy at start) can come up 10 s after the others.
+"""
 
 
 class NetworkGuard:
@@ -156,13 +163,38 @@ class NetworkGuard:
         """Return the problem of an exclusive topic with more than one publisher, or ''."""
         for topic, by_name in self.exclusive:
             name = self.resolve_topic_name(topic)
-            nodes = ['/' + '/'.join(p for p in (i.node_namespace.strip('/'), i.node_name) if p)
-                     for i in self.get_publishers_info_by_topic(name)]
+            nodes = self.nodes_on(topic, publishers=True)
             if len(set(nodes) if by_name else nodes) > 1:
                 return (f'{name} has {len(nodes)} publishers at the start: nodes '
                         f'{" and ".join(sorted(nodes))} (a second node of the same role on '
                         'this domain and namespace?)')
         return ''
+
+    def nodes_on(self, topic, publishers):
+        """Return the full names (namespace/name) of the nodes publishing or reading `topic`."""
+        name = self.resolve_topic_name(topic)
+        infos = (self.get_publishers_info_by_topic(name) if publishers
+                 else self.get_subscriptions_info_by_topic(name))
+        return ['/' + '/'.join(p for p in (i.node_namespace.strip('/'), i.node_name) if p)
+                for i in infos]
+
+    def absent_readers(self, topic, roles):
+        """
+        Return a callable for EndpointBarrier.expect: the `roles` that do not read `topic`.
+
+        A role is (who, own): the node of the network that alone publishes topic `own` (the
+        monitor the indices, the plant s<i>/measurement, sensor j s<j>/estimate), whatever
+        it is named; it is there when one of its nodes also has a reader on `topic`.
+        """
+        def absent():
+            readers = set(self.nodes_on(topic, publishers=False))
+            out = []
+            for who, own in roles:
+                nodes = set(self.nodes_on(own, publishers=True))
+                if not nodes & readers:
+                    out.append(f'{who} ({", ".join(sorted(nodes))})' if nodes else who)
+            return out
+        return absent
 
     @property
     def tagged(self):

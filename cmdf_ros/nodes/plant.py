@@ -114,12 +114,14 @@ class PlantNode(common.CmdfNode):
                 self._estimate_callback(i), qos, raw=True) for i in range(1, N + 1)]
         barrier = self.barrier
         for i, pub in enumerate(self.pubs_meas, start=1):
-            barrier.expect(common.sensor_topic(i, 'measurement'), pub.get_subscription_count,
-                           1 + cfg.extra_readers)
+            topic = common.sensor_topic(i, 'measurement')
+            barrier.expect(topic, pub.get_subscription_count, 1 + cfg.extra_readers,
+                           self.absent_readers(topic, [common.sensor_role(i)]))
         truth_readers = int(cfg.wait_for_monitor) + cfg.extra_readers
         if truth_readers:
             barrier.expect(common.TRUTH_TOPIC, self.pub_truth.get_subscription_count,
-                           truth_readers)
+                           truth_readers, self.absent_readers(
+                               common.TRUTH_TOPIC, [common.MONITOR_ROLE][:cfg.wait_for_monitor]))
         for i, sub in enumerate(self.subs_estimate, start=1):
             barrier.expect(common.sensor_topic(i, 'estimate'), sub.get_publisher_count, 1)
         self._step_timer = None

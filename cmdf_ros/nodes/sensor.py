@@ -128,13 +128,19 @@ class SensorNode(common.CmdfNode):
             self.create_subscription(Float64MultiArray, common.sensor_topic(j, 'consensus'),
                                      self._round_callback(j), qos, raw=True) for j in links]
         barrier = self.barrier
+        readers = _estimate_readers(cfg.estimate_subscribers, self.timing)
+        # Named, not only counted: a tool reading the estimates is not the plant or monitor.
+        roles = [common.MONITOR_ROLE][:readers]
+        if self.timing is None and readers >= 2:
+            roles.append(common.plant_role(i))
         barrier.expect(common.sensor_topic(i, 'estimate'),
-                       self.pub_estimate.get_subscription_count,
-                       _estimate_readers(cfg.estimate_subscribers, self.timing)
-                       + cfg.extra_readers)
+                       self.pub_estimate.get_subscription_count, readers + cfg.extra_readers,
+                       self.absent_readers(common.sensor_topic(i, 'estimate'), roles))
         if self.L > 0:
             barrier.expect(common.sensor_topic(i, 'consensus') + ' readers',
-                           self.pub_round.get_subscription_count, len(links) + cfg.extra_readers)
+                           self.pub_round.get_subscription_count, len(links) + cfg.extra_readers,
+                           self.absent_readers(common.sensor_topic(i, 'consensus'),
+                                               [common.sensor_role(j) for j in links]))
         for j, sub in zip(links, self.subs_round):
             barrier.expect(common.sensor_topic(j, 'consensus'), sub.get_publisher_count, 1)
         # A restarted sensor starts from an in-neighbour's posterior (docs/NETWORK.md, Rejoin):

@@ -9,29 +9,38 @@ class EndpointBarrier:
     The start barrier over matched DDS endpoints.
 
     Each expectation is a description, a callable returning the current matched count (e.g.
-    ``pub.get_subscription_count``) and the count required.
+    ``pub.get_subscription_count``) and the count required; optionally `absent`, a callable
+    returning the peers that must be among the endpoint's and are not (yet), e.g. ``['the
+    monitor']``: a count alone lets any tool on the topic stand in for a node of the network.
     """
 
     def __init__(self):
         """Start with no expectations (an empty barrier is ready)."""
         self._checks = []
 
-    def expect(self, description, count, required):
-        """Require count() >= required for the endpoint `description`."""
-        self._checks.append((description, count, int(required)))
+    def expect(self, description, count, required, absent=None):
+        """Require count() >= required, and no absent() peer, for the endpoint `description`."""
+        self._checks.append((description, count, int(required), absent or _nobody))
 
     def missing(self):
-        """Return 'description (have/need)' for every endpoint not yet matched."""
+        """Return 'description (have/need)' for every endpoint not yet matched, naming peers."""
         out = []
-        for description, count, required in self._checks:
+        for description, count, required, absent in self._checks:
             have = count()
-            if have < required:
-                out.append(f'{description} ({have}/{required})')
+            peers = absent()
+            if have < required or peers:
+                named = f'; not yet {" and ".join(peers)}' if peers else ''
+                out.append(f'{description} ({have}/{required}{named})')
         return out
 
     def ready(self):
-        """Tell whether every endpoint is matched."""
-        return all(count() >= required for _, count, required in self._checks)
+        """Tell whether every endpoint is matched, by every peer named."""
+        return all(count() >= required and not absent()
+                   for _, count, required, absent in self._checks)
+
+
+def _nobody():
+    return []
 
 
 class ReadyFlags:
