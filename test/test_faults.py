@@ -408,6 +408,62 @@ def test_a_sensor_killed_from_outside_is_a_fault_not_the_end(tmp_path, restart):
     assert 'died' in row3['faults']
 
 
+def test_a_paused_sensor_skips_its_backlog_and_rejoins(tmp_path):
+    """
+    Sensor 3 stopped (SIGSTOP) for 4 s at 25 steps/s, then continued: 100 steps behind.
+
+    Working through its backlog it would run degraded for ever on a starved machine (its
+    neighbours' messages of those steps are gone); it skips to its newest measurement and
+    rejoins from a neighbour's estimate, and the record shows it, exact throughout.
+    """
+    name, steps, rate = 'cv2d', 400, 25
+    scenario = load_scenario(netutil.scenario_path(name))
+    WL = np.linalg.matrix_power(scenario.W, scenario.L)
+    params = tmp_path / 'faults.yaml'
+    params.write_text(PARAMS)
+    record = tmp_path / 'rec.jsonl'
+    extra = ['--params-file', str(params), '--mode', 'rate', '--rate', str(rate)]
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        proc = netutil.start(netutil.launch_argv(name, steps, record, dom, timeout=TIMEOUT,
+                                                 extra=extra), env)
+        try:
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and (
+                    not record.exists() or len(record.read_text().splitlines()) < 40):
+                time.sleep(0.05)
+            pid = _pid_of('sensor_3', dom)
+            assert pid is not None, 'sensor_3 not found'
+            os.kill(pid, signal.SIGSTOP)
+            paused_at = len(record.read_text().splitlines())
+            time.sleep(4.0)
+            os.kill(pid, signal.SIGCONT)
+            rc, out, err = netutil.finish(proc, TIMEOUT + 30)
+        finally:
+            netutil.stop(proc)
+    assert rc == 0, err
+    records = netutil.read_record(record)
+    assert [r['k'] for r in records] == list(range(1, steps + 1))
+    merged = _merge_late(records)
+    has3 = [r['k'] for r in merged if '3' in r['estimates']]
+    gaps = [k for k in range(has3[0], has3[-1]) if k not in has3]
+    assert gaps and min(gaps) >= paused_at - 5, (paused_at, gaps[:5])
+    first = max(gaps) + 1
+    rejoin = merged[first - 1]['estimates']['3']['rejoin']
+    assert rejoin[0] in scenario_neighbours(scenario, 3) and rejoin[1] == first - 1, rejoin
+    assert has3[-1] == steps
+    # Back in full consensus soon after the rejoin, for good.
+    for r in records[first + 10:]:
+        e = r['estimates']['3']
+        assert np.abs(np.array(e['coefficients']) - WL[2]).max() < 1e-12, (r['k'], e)
+    _check_indices(records, _offline(scenario, merged))
+
+
+def scenario_neighbours(scenario, i):
+    """Return the ids of sensor i's neighbours."""
+    return [j + 1 for j in range(scenario.N) if j != i - 1 and scenario.W[i - 1, j] > 0]
+
+
 def test_default_deadline_costs_one_floor_not_five_seconds(tmp_path):
     """
     With the default (auto) round deadline a dead sensor costs about 2 s, not 5 s.

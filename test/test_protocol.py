@@ -444,6 +444,43 @@ def test_rejoin_starts_from_a_neighbour_estimate():
     assert got == [8]
 
 
+def test_a_sensor_left_behind_skips_its_backlog_and_rejoins():
+    """
+    A sensor left behind (a paused process) skips its backlog; a burst does not make it skip.
+
+    Left behind: more than catch_up steps queued and a neighbour as far ahead. It drops the
+    backlog, rejoins at its newest measurement from a neighbour's posterior and runs on from
+    there; a burst backlog with the neighbours in step does not.
+    """
+    s = _scenario('example1', 1)
+    got, calls = [], []
+    d = consensus.ConsensusDriver(SensorFilter(s, 2), 1, lambda *a: None,
+                                  lambda step, x, P, c: got.append(step), rejoin=True,
+                                  catch_up=4, on_catch_up=lambda *a: calls.append(a))
+    y = np.array([0.5])
+    d.on_measurement(1, y)
+    d.on_round(1, 0, 1, _pair())
+    d.on_round(1, 0, 3, _pair())
+    assert got == [1]
+    for k in range(2, 9):            # a burst: 7 steps queued, step 2 running
+        d.on_measurement(k, y)
+    d.on_round(2, 0, 1, _pair())     # the neighbours in step with it: it works through them
+    assert d.joining is None and d.busy and d.step == 2 and calls == []
+    d.on_round(6, 0, 3, _pair())     # 5 ahead of its last finished step, more than 4
+    assert calls == [(1, 8)] and d.joining == 8 and not d.busy
+    assert d.counters['dropped'] == 6 and d.collecting == (8, 0)   # steps 2 (running) to 7
+    assert not d.on_neighbour_estimate(6, 1, np.zeros(1), np.eye(1))   # older than step 7
+    assert d.on_neighbour_estimate(8, 1, np.ones(1), 3 * np.eye(1))
+    assert d.rejoined == (1, 8) and d.finished == 8 and np.array_equal(d.filt.P, 3 * np.eye(1))
+    d.on_measurement(9, y)
+    d.on_round(9, 0, 1, _pair())
+    d.on_round(9, 0, 3, _pair())
+    assert got == [1, 9]
+    # A neighbour far ahead but no backlog (e.g. this sensor's measurements are late): no skip.
+    d.on_round(20, 0, 3, _pair())
+    assert d.joining is None and len(calls) == 1
+
+
 def test_covariance_watch_reports_growth_of_an_undetectable_model():
     """Growth beyond twice the minimum trace is reported when the model says it never stops."""
     w = health.CovarianceWatch(2.0, unseen=(1.0,), name='P')

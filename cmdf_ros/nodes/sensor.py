@@ -92,7 +92,8 @@ class SensorNode(common.CmdfNode):
         # at once, but its estimates must reach plant and monitor); rejoin: see the driver.
         self.driver = ConsensusDriver(self.filter, self.L, self._send_round,
                                       self._send_estimate, deadline=self._deadline(),
-                                      rejoin=True, hold=True)
+                                      rejoin=True, hold=True, catch_up=cfg.catch_up,
+                                      on_catch_up=self._on_catch_up)
         self._watch = covariance_watch(
             scenario, phi_terms(scenario, self.L).phi_f[i - 1], 'P')
         self._last_good = (self.filter.x.copy(), self.filter.P.copy())
@@ -145,10 +146,8 @@ class SensorNode(common.CmdfNode):
             barrier.expect(common.sensor_topic(j, 'consensus'), sub.get_publisher_count, 1)
         # A restarted sensor starts from an in-neighbour's posterior (docs/NETWORK.md, Rejoin):
         # listen to their estimates until it is known whether this is a fresh start.
-        self.subs_neighbour_estimate = [
-            self.create_subscription(Float64MultiArray, common.sensor_topic(j, 'estimate'),
-                                     self._neighbour_estimate_callback(j), qos, raw=True)
-            for j in self.neighbours]
+        self.subs_neighbour_estimate = []
+        self._listen_to_neighbours()
         self._rejoin_timer = None
         self.wait_for_start(cfg.ready_timeout)
         self._faults_logged = {}
@@ -276,6 +275,22 @@ class SensorNode(common.CmdfNode):
                                                      self._rejoin_fallback)
         elif driver.finished or driver.busy:
             self._drop_neighbour_estimates()
+
+    def _listen_to_neighbours(self):
+        if not self.subs_neighbour_estimate:
+            self.subs_neighbour_estimate = [
+                self.create_subscription(Float64MultiArray, common.sensor_topic(j, 'estimate'),
+                                         self._neighbour_estimate_callback(j),
+                                         common.RELIABLE_ALL, raw=True)
+                for j in self.neighbours]
+
+    def _on_catch_up(self, finished, joining):
+        """Left behind, the driver skips its backlog: rejoin, as a restarted sensor does."""
+        self.get_logger().warning(
+            f'left behind: finished step {finished} while the network is beyond step '
+            f'{finished + self.cfg.catch_up}; skipping to step {joining} and rejoining')
+        self._listen_to_neighbours()
+        self._after_measurement()
 
     def _neighbour_estimate_callback(self, j):
         topic = self.resolve_topic_name(common.sensor_topic(j, 'estimate'))

@@ -24,6 +24,10 @@ class SensorParams(common.NodeParams):
     rejoin_timeout: float = param(
         3.0, 'Rejoin (first measurement of a step > 1): seconds to wait for an in-neighbour '
              'estimate to start from before starting from x0, P0.', common.at_least(0.0))
+    catch_up: int = param(
+        32, 'Steps: a running sensor with more queued measurements than this while a neighbour '
+            'is as far ahead skips the backlog and rejoins from a neighbour\'s estimate (at most '
+            '32; 0 = never).', common.at_least(0))
     transport_delay: float = param(
         0.005, 'Timing mode: seconds after a step window closes before the step starts (the '
                'allowance for the driver\'s transport delay); measurements arriving later are '

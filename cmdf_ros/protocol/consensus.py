@@ -99,10 +99,21 @@ class ConsensusDriver:
     an in-neighbour's posterior of a step s >= k0 - 1 (or `rejoin_fallback` gives x0, P0 at
     k0 - 1); it then continues at step s + 1 and `rejoined` is (source id or 0, s).
     ``hold=True`` queues measurements until `release` (the node's start barrier).
+
+    Catching up: a running sensor left behind (a starved or paused process) has more than
+    `catch_up` steps of measurements queued while an in-neighbour already sends rounds more
+    than `catch_up` steps ahead. Working through the backlog cannot work: its neighbours'
+    messages of those steps are gone or dropped as foreign, so it would run degraded at the
+    rate for ever, never gaining. It drops the backlog (and the running step; counted
+    ``dropped``) and rejoins as a restarted sensor does, at the newest measurement:
+    ``on_catch_up(last_finished, joining)`` tells the node to listen for an in-neighbour's
+    posterior. Both conditions are needed: a burst (every measurement at once) queues a
+    backlog with the neighbours in step; a neighbour's traffic alone is not a backlog.
     """
 
     def __init__(self, filt, L, send_round, send_estimate, deadline=0.0,
-                 clock=time.monotonic, max_ahead=64, rejoin=False, hold=False):
+                 clock=time.monotonic, max_ahead=64, rejoin=False, hold=False,
+                 catch_up=32, on_catch_up=None):
         """Start idle, before step 1."""
         self.filt = filt
         self.sensor_id = filt.sensor_id
@@ -139,6 +150,10 @@ class ConsensusDriver:
         self.rejoined = None      # (source id or 0, step s) of the rejoin, once done
         self.used = (None, None, None)    # y, innovation, its covariance of the last step
         self.expect_from = 0      # timing: the earliest step the network can start at
+        # Below max_ahead: the neighbours' traffic of the step it rejoins at is still kept.
+        self.catch_up = min(int(catch_up), self.max_ahead // 2)
+        self._on_catch_up = on_catch_up
+        self._newest_round = 0    # newest step of any in-neighbour's round message
 
     @property
     def collecting(self):
@@ -176,6 +191,7 @@ class ConsensusDriver:
             self.counters.inc('dropped', step - self._queued - 1)
         self._queued = step
         self._measurements.append((step, y))
+        self._catch_up()
         self._pump()
 
     def on_round(self, step, rnd, sender, terms):
@@ -183,6 +199,9 @@ class ConsensusDriver:
         if sender not in self._neighbour_set or not 0 <= rnd < self.L:
             self.counters.inc('foreign')
             return
+        if step > self._newest_round:
+            self._newest_round = step
+            self._catch_up()
         key = (step, rnd)
         current = self.collecting
         if step <= current[0] + self.max_ahead:
@@ -207,6 +226,24 @@ class ConsensusDriver:
             return
         if self._expected.issubset(slot):
             self._pump()
+
+    def _catch_up(self):
+        """Skip the backlog and rejoin when left behind (see the class docstring)."""
+        ran = self.finished
+        if not (self.catch_up > 0 and self.rejoin_enabled and self.joining is None and ran
+                and self._queued - ran > self.catch_up
+                and self._newest_round - ran > self.catch_up and self._measurements):
+            return
+        newest = self._measurements.pop()
+        self.counters.inc('dropped', len(self._measurements) + int(self.busy))
+        self._measurements = deque([newest])
+        self.busy = False
+        self._own = None
+        self.joining = newest[0]
+        for key in [key for key in self._pending if key[0] < self.joining]:
+            del self._pending[key]
+        if self._on_catch_up is not None:
+            self._on_catch_up(ran, self.joining)
 
     def on_neighbour_estimate(self, step, sender, x, P):
         """Initialise a rejoining sensor from in-neighbour `sender`'s posterior of `step`."""
