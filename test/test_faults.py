@@ -288,20 +288,29 @@ def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path, steps, ex
           f'full consensus by step {bound}')
 
 
-def test_sensor_killed_mid_step(tmp_path):
+@pytest.mark.parametrize('rnd', [1, 2], ids=['mid-step', 'after-its-last-round'])
+def test_sensor_killed_mid_step(tmp_path, rnd):
     """
-    cv2d (L = 3), --kill 3@10:1: sensor 3 dies right after its round-1 pair of step 10.
+    cv2d (L = 3), --kill 3@10:R: sensor 3 dies right after its round-R pair of step 10.
 
-    Its neighbours 2 and 4 mixed its rounds 0 and 1 of step 10 (their C rows still weigh
-    sensor 3 there) and went on without it for round 2; from step 11 nobody uses it. Estimates
-    and indices equal the offline replay from the reported coefficients; sensor 3 is ERROR
-    within two round deadlines of its death, and the run finishes in lockstep.
+    Its neighbours 2 and 4 mixed its rounds 0..R of step 10 (their C rows still weigh sensor
+    3 there) and went on without it for the rest; from step 11 nobody uses it. Estimates and
+    indices equal the offline replay from the reported coefficients; sensor 3 is ERROR within
+    two round deadlines of its death (R = 1), and the run finishes in lockstep. After its last
+    round (R = 2) nothing in step 10 shows the death: the plant goes on one round deadline
+    after the neighbours' estimates, not after estimate_deadline.
     """
     name, steps = 'cv2d', 30
     scenario = load_scenario(netutil.scenario_path(name))
-    _, out, err, records, diags = _launch(tmp_path, name, steps, ['--kill', '3@10:1'],
+    _, out, err, records, diags = _launch(tmp_path, name, steps,
+                                          ['--kill', f'3@10:{rnd}', '--keep-logs'],
                                           echo_diagnostics=True)
-    assert 'killed sensor 3' in err and 'after round 1 of step 10' in err, err
+    assert 'killed sensor 3' in err and f'after round {rnd} of step 10' in err, err
+    plant_log = (_run_dir(err) / 'plant.stderr').read_text()
+    if rnd == 2:
+        assert ('step 10: no estimate from sensor(s) [3] one round deadline after its '
+                'neighbours') in plant_log, plant_log[-2000:]
+        assert 'within 1 s' not in plant_log, plant_log[-2000:]
     assert [r['k'] for r in records] == list(range(1, steps + 1))
     for r in records:
         present = sorted(int(key) for key in r['estimates'])
@@ -315,9 +324,10 @@ def test_sensor_killed_mid_step(tmp_path):
         assert at10[key]['coefficients'][2] > 0.0, at10[key]['coefficients']
     _check_indices(records, _offline(scenario, records))
     delay = _time_to_error(err, diags, 3)
-    assert delay < 2 * DEADLINE, delay
+    # After the last round: the plant's deadline, then the neighbours' in step 11.
+    assert delay < (2 if rnd == 1 else 4) * DEADLINE, delay
     status = {row['id']: row['status'] for row in json.loads(out)['sensors']}
-    assert status[3].startswith('ERROR') and 'killed@10:1' in status[3], status[3]
+    assert status[3].startswith('ERROR') and f'killed@10:{rnd}' in status[3], status[3]
     print(f'time to ERROR after a mid-step kill: {delay:.3f} s (round deadline {DEADLINE} s)')
 
 

@@ -276,6 +276,21 @@ def test_step_collector():
     assert not c.complete(1)
 
 
+def test_step_collector_names_who_finished_its_rounds_and_went_silent():
+    """Path 1-2-3: 2 is missing; only when both its neighbours reported did it finish rounds."""
+    c = joins.StepCollector([1, 2, 3])
+    path = {1: (2,), 2: (1, 3), 3: (2,)}
+    c.add(4, 1)
+    assert c.finished_rounds(4, path) == set()           # 3 may still be waiting for 2
+    c.add(4, 3)
+    assert c.finished_rounds(4, path) == {2}
+    assert c.mark_absent({2}) and c.complete(4) and c.finished_rounds(4, path) == set()
+    alone = joins.StepCollector([1, 2, 3])
+    alone.add(4, 1)
+    alone.add(4, 3)
+    assert alone.finished_rounds(4, {2: ()}) == set()    # no neighbours: no sign of it
+
+
 def test_step_assembler_orders_and_times_out():
     """Steps come out in order when complete, or with the missing parts absent when overdue."""
     a = joins.StepAssembler([1, 2])

@@ -129,6 +129,8 @@ class PlantNode(common.CmdfNode):
         self.grace = None
         self._next = None
         self._last_publish = None
+        self._last_estimate = None
+        self._neighbours = {i: scenario.in_neighbours(i) for i in range(1, N + 1)}
         self.get_logger().info(
             f'plant of {scenario.name}: N={N}, seed={self.seed}, '
             f'steps={self.steps or "unbounded"}, mode={cfg.mode}')
@@ -155,6 +157,7 @@ class PlantNode(common.CmdfNode):
         if self.lockstep:
             deadline = common.round_deadline(self.cfg.round_deadline, self.scenario)
             if deadline > 0:
+                self._round_deadline = deadline
                 self.grace = deadline / 4
                 self._settle_timer = self.create_timer(max(0.01, self.grace / 2),
                                                        self._check_settle)
@@ -197,6 +200,7 @@ class PlantNode(common.CmdfNode):
         k, raws = self._next if self._next is not None else self._prepare()
         self._next = None
         self.k = k
+        self._last_estimate = None
         if raws is None:
             # An unstable F (case5 has F = 2) overflows float64 after about 1000 steps.
             self.get_logger().error(f'step {k}: the simulated truth is no longer finite '
@@ -242,6 +246,8 @@ class PlantNode(common.CmdfNode):
             was_absent = i in self.collector.absent
             if was_absent:
                 self.get_logger().info(f'sensor {i} reports again (step {step})')
+            if step == self.k:
+                self._last_estimate = time.monotonic()
             if self.collector.add(step, i, went_without) and step == self.k:
                 self._step_complete()
         return callback
@@ -251,12 +257,26 @@ class PlantNode(common.CmdfNode):
         # estimate_deadline as well.
         if self._last_publish is None or self.done.done() or self._held is not None:
             return
-        gone = self.collector.settle(self.k, time.monotonic(), self.grace)
+        now = time.monotonic()
+        gone = self.collector.settle(self.k, now, self.grace)
         if gone:
             self.get_logger().warning(
                 f'step {self.k}: sensor(s) {sorted(gone)} missing, and their neighbours went '
                 'on without them; not waiting for them until they publish again')
             self._step_complete()
+            return
+        # Dead after its last round (its neighbours had every round of it): nothing in this
+        # step shows it, so wait one round deadline after the last estimate, not
+        # estimate_deadline.
+        if self._last_estimate is not None and now - self._last_estimate > self._round_deadline:
+            quiet = self.collector.finished_rounds(self.k, self._neighbours)
+            if self.collector.mark_absent(quiet):
+                self.get_logger().warning(
+                    f'step {self.k}: no estimate from sensor(s) {sorted(quiet)} one round '
+                    'deadline after its neighbours\' (which had all its rounds); not waiting '
+                    'for them until they publish again')
+                if self.collector.complete(self.k):
+                    self._step_complete()
 
     def _step_complete(self):
         self.collector.forget_through(self.k)

@@ -83,6 +83,18 @@ class StepCollector:
         self.mark_absent(missing)
         return missing
 
+    def finished_rounds(self, step, neighbours):
+        """
+        Return the senders missing from `step` whose every neighbour has reported it.
+
+        Without going without them, those neighbours had all their rounds: such a sender got
+        as far as its correction, and a live one's estimate follows at once (one that died
+        there leaves no other trace in `step`). `neighbours` maps an id to its neighbours.
+        """
+        seen = self._seen.get(step, set())
+        return {i for i in self.ids - self.absent.keys() - seen
+                if neighbours.get(i) and set(neighbours[i]) <= seen}
+
     def mark_absent(self, ids):
         """Stop waiting for `ids` until they report again; return True if `ids` was not empty."""
         ids = set(ids) & self.ids
