@@ -6,6 +6,7 @@ from cmdf_ros import codec
 from cmdf_ros.protocol import consensus
 from cmdf_ros.protocol import health
 from cmdf_ros.protocol import joins
+from cmdf_ros.protocol import localbus
 from cmdf_ros.protocol import reporting
 from cmdf_ros.protocol import startup
 from cmdf_ros.core.cmdf import run_network
@@ -621,3 +622,33 @@ def test_a_leaf_whose_only_neighbour_is_gone_runs_its_rounds_alone():
     assert estimates == [1, 2] and d.missed.tolist() == [0.0, 3.0, 0.0]
     d.on_measurement(3, np.array([0.3]))
     assert estimates == [1, 2, 3] and d.missed.tolist() == [0.0, 3.0, 0.0]
+
+
+def test_local_bus_delivers_in_order_and_never_re_enters_a_driver():
+    """Sensors 1 and 2 over a LocalBus: delivered later, in order, what they post included."""
+    tasks = []
+    bus = localbus.LocalBus([1, 2])
+    got = {1: [], 2: []}
+    depth = [0]
+
+    def receiver(i):
+        def on_round(step, rnd, sender, terms):
+            assert depth[0] == 0            # never called from inside another delivery
+            depth[0] += 1
+            got[i].append((step, rnd, sender, terms))
+            if i == 2 and rnd == 0:
+                bus.post(2, (1,), step, 1, 'answer', tasks.append)   # posted while draining
+            depth[0] -= 1
+        return on_round
+
+    bus.join(1, receiver(1))
+    bus.join(2, receiver(2))
+    with pytest.raises(ValueError, match='sensor 3 is not on this bus'):
+        bus.join(3, receiver(1))
+    bus.post(1, (2,), 5, 0, 'a', tasks.append)
+    bus.post(1, (2,), 6, 0, 'b', tasks.append)
+    assert got == {1: [], 2: []} and len(tasks) == 1    # nothing synchronous; one drain
+    tasks.pop()()
+    assert got[2] == [(5, 0, 1, 'a'), (6, 0, 1, 'b')]
+    assert got[1] == [(5, 1, 2, 'answer'), (6, 1, 2, 'answer')] and not tasks
+    assert bus.delivered == 4

@@ -7,6 +7,8 @@ bit for bit). The N = 100 run uses ``--sensors-per-process``, so it also checks 
 sharing one process (sensor_group) cannot be told apart from sensors in their own.
 """
 
+import json
+import sys
 import time
 
 from cmdf_ros.core.scenario import load_scenario
@@ -99,3 +101,53 @@ def test_100_sensors_ten_per_process_on_a_ring(tmp_path):
                                       str(params)])
     _check(records, path, steps, L)
     print(f'N={N}: {seconds:.1f} s')
+
+
+GRAPH_PROBE = """
+import json, sys, time
+import rclpy
+rclpy.init()
+node = rclpy.create_node('graph_probe')
+want, N = sys.argv[1], int(sys.argv[2])
+end = time.monotonic() + 20
+while time.monotonic() < end and not node.get_subscriptions_info_by_topic(want):
+    rclpy.spin_once(node, timeout_sec=0.1)
+time.sleep(1.0)        # the rest of the graph, discovered meanwhile
+print(json.dumps({i: sorted(e.node_name for e in node.get_subscriptions_info_by_topic(
+    f'/s{i}/consensus')) for i in range(1, N + 1)}))
+"""
+
+
+def test_neighbours_in_one_process_exchange_rounds_without_dds(tmp_path):
+    """
+    A ring of 6 as two processes of 3 sensors: in-process rounds go over the local bus.
+
+    On the DDS graph only the neighbours in the other process read a sensor's consensus
+    topic (sensor 2's has no reader at all), and the estimates are the core's.
+    """
+    N, L, steps = 6, 2, 80
+    path = scale_scenario(tmp_path / 'ring6.yaml', N, L, steps, topology='ring')
+    record = tmp_path / 'rec.jsonl'
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        argv = netutil.launch_argv('unused', steps, record, dom, timeout=110,
+                                   extra=['--sensors-per-process', '3', '--mode', 'rate',
+                                          '--rate', '10'])
+        argv[3] = path
+        launch = netutil.start(argv, env)
+        try:
+            end = time.monotonic() + 60
+            while time.monotonic() < end and not (record.exists()
+                                                  and record.stat().st_size > 0):
+                time.sleep(0.1)
+            probe = netutil.finish(netutil.start(
+                [sys.executable, '-c', GRAPH_PROBE, '/s1/consensus', str(N)], env), 60)
+            rc, out, err = netutil.finish(launch, 140)
+        finally:
+            netutil.stop(launch)
+    assert rc == 0, err
+    assert probe[0] == 0, probe[2]
+    readers = json.loads(probe[1])
+    assert readers == {'1': ['sensor_6'], '2': [], '3': ['sensor_4'], '4': ['sensor_3'],
+                       '5': [], '6': ['sensor_1']}, readers
+    _check(netutil.read_record(record), path, steps, L)

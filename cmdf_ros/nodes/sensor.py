@@ -22,6 +22,7 @@ import numpy as np
 from std_msgs.msg import Float64MultiArray
 
 from . import common
+from .rejoin import RejoinMixin
 from .sensor_params import SensorParams
 from .. import codec
 from ..core.cmdf import SensorFilter
@@ -61,8 +62,11 @@ def _kill_at(text, L):
     return out
 
 
-class SensorNode(common.CmdfNode):
+class SensorNode(RejoinMixin, common.CmdfNode):
     """One CMDF sensor."""
+
+    bus = None
+    """A protocol.localbus.LocalBus for the neighbours in this process (sensor_group)."""
 
     def __init__(self):
         """Declare parameters, load the scenario, create endpoints and the start barrier."""
@@ -123,8 +127,13 @@ class SensorNode(common.CmdfNode):
                                 self.sub_measurement.get_publisher_count, 1)
         else:
             self._timed_setup(scenario, i)
-        # Consensus traffic is only needed when there are rounds to run.
+        # Consensus traffic is only needed when there are rounds to run; the neighbours in
+        # this process (sensor_group) get it over the local bus, not DDS.
         links = self.neighbours if self.L > 0 else ()
+        self._local = tuple(j for j in links if self.bus is not None and j in self.bus.ids)
+        links = tuple(j for j in links if j not in self._local)
+        if self.bus is not None:
+            self.bus.join(i, self.driver.on_round)
         self.subs_round = [
             self.create_subscription(Float64MultiArray, common.sensor_topic(j, 'consensus'),
                                      self._round_callback(j), qos, raw=True) for j in links]
@@ -259,74 +268,6 @@ class SensorNode(common.CmdfNode):
         driver.on_measurement(meas.step, meas.y)
         self._after_measurement()
 
-    # Rejoin ---------------------------------------------------------------------------------
-
-    def _after_measurement(self):
-        """Once the first measurement tells a fresh start from a rejoin, act on it."""
-        driver = self.driver
-        if not self.subs_neighbour_estimate or driver.hold:
-            return
-        if driver.joining is not None:
-            if self._rejoin_timer is None:
-                self.get_logger().info(
-                    f'rejoining at step {driver.joining}: waiting for an estimate of '
-                    f'in-neighbours {list(self.neighbours)}')
-                self._rejoin_timer = self.wall_timer(max(self.cfg.rejoin_timeout, 0.01),
-                                                     self._rejoin_fallback)
-        elif driver.finished or driver.busy:
-            self._drop_neighbour_estimates()
-
-    def _listen_to_neighbours(self):
-        if not self.subs_neighbour_estimate:
-            self.subs_neighbour_estimate = [
-                self.create_subscription(Float64MultiArray, common.sensor_topic(j, 'estimate'),
-                                         self._neighbour_estimate_callback(j),
-                                         common.RELIABLE_ALL, raw=True)
-                for j in self.neighbours]
-
-    def _on_catch_up(self, finished, joining):
-        """Left behind, the driver skips its backlog: rejoin, as a restarted sensor does."""
-        self.get_logger().warning(
-            f'left behind: finished step {finished} while the network is beyond step '
-            f'{finished + self.cfg.catch_up}; skipping to step {joining} and rejoining')
-        self._listen_to_neighbours()
-        self._after_measurement()
-
-    def _neighbour_estimate_callback(self, j):
-        topic = self.resolve_topic_name(common.sensor_topic(j, 'estimate'))
-
-        def callback(msg):
-            if self.driver.joining is None:
-                return
-            if not self.authentic(topic, msg):
-                self.driver.counters.inc('forged')
-                return
-            try:
-                est = self._neighbour_estimate[j].decode(msg, j)
-            except codec.CodecError as err:
-                self._malformed(err)
-                return
-            if self.driver.on_neighbour_estimate(est.step, j, est.x, est.sigma_f):
-                self.get_logger().info(f'rejoined: started from sensor {j}\'s estimate of '
-                                       f'step {est.step}')
-                self._drop_neighbour_estimates()
-        return callback
-
-    def _rejoin_fallback(self):
-        if self.driver.rejoin_fallback():
-            self.get_logger().warning(
-                f'rejoin: no in-neighbour estimate within {self.cfg.rejoin_timeout:g} s; '
-                f'started from x0, P0 at step {self.driver.rejoined[1]}')
-        self._drop_neighbour_estimates()
-
-    def _drop_neighbour_estimates(self):
-        for sub in self.subs_neighbour_estimate:
-            self.destroy_subscription(sub)
-        self.subs_neighbour_estimate = []
-        if self._rejoin_timer is not None:
-            self.destroy_timer(self._rejoin_timer)
-            self._rejoin_timer = None
-
     def _round_callback(self, j):
         decode = self._consensus.decode
         on_round = self.driver.on_round
@@ -347,9 +288,13 @@ class SensorNode(common.CmdfNode):
         return callback
 
     def _send_round(self, step, rnd, terms):
-        # The fusion coefficients c travel with the information pair (U, V).
-        self.send(self.pub_round, self.signed(
-            self.pub_round, self._consensus.encode_raw(step, rnd, self.sensor_id, *terms)))
+        if self._local:
+            self.bus.post(self.sensor_id, self._local, step, rnd, terms,
+                          self.executor.create_task)
+        if self.bus is None or self.pub_round.get_subscription_count():
+            # The fusion coefficients c travel with the information pair (U, V).
+            self.send(self.pub_round, self.signed(
+                self.pub_round, self._consensus.encode_raw(step, rnd, self.sensor_id, *terms)))
         if self._kill_at == (step, rnd):
             # Acknowledged first, so the neighbours have this round and miss the next one:
             # a death in the middle of a step, at a known place.

@@ -9,7 +9,9 @@ sensor in a process of its own. The ROS arguments after ``--ros-args`` (scenario
 consensus_rounds, round_deadline, ..., ``-r __ns:=``, ``--params-file``) apply to every
 sensor of the group; ``sensor_id`` and the node name are set per sensor. This is what
 ``cmdf-launch --sensors-per-process K`` starts: about 65 MB of resident memory per process
-are shared by K sensors, and N = 100 sensors fit on a small machine.
+are shared by K sensors, and N = 100 sensors fit on a small machine. Neighbours within the
+group exchange their rounds over a `protocol.localbus.LocalBus` (the objects themselves,
+no DDS); a round goes out over DDS only when some reader outside the process matched it.
 
 The process exits when every sensor is done, with the largest of their exit statuses; a bad
 scenario or parameter gives one line '<prog>: error: <field>: <problem>' and status 2.
@@ -50,7 +52,7 @@ def _split_argv(argv):
     return argv, []
 
 
-def _group_node_class(SensorNode, Node):
+def _group_node_class(SensorNode, Node, bus):
     """Return a SensorNode subclass whose Node gets per-sensor arguments (name, sensor_id)."""
 
     class _PerSensorNode(Node):
@@ -61,13 +63,14 @@ def _group_node_class(SensorNode, Node):
             super().__init__(node_name, **kwargs)
 
     class GroupSensorNode(SensorNode, _PerSensorNode):
-        """A SensorNode named sensor_<i> with sensor_id i, in a shared context."""
+        """A SensorNode named sensor_<i> with sensor_id i, in a shared context and bus."""
 
         def __init__(self, sensor_id):
             self._group_cli_args = ['--ros-args', '-r', f'__node:=sensor_{sensor_id}',
                                     '-p', f'sensor_id:={sensor_id}']
             super().__init__()
 
+    GroupSensorNode.bus = bus
     return GroupSensorNode
 
 
@@ -106,8 +109,9 @@ def main(args=None):
 
     from . import common
     from .sensor import SensorNode
+    from ..protocol.localbus import LocalBus
 
-    cls = _group_node_class(SensorNode, Node)
+    cls = _group_node_class(SensorNode, Node, LocalBus(ids))
 
     def make_nodes():
         _check_ids(ids, Node)
