@@ -58,6 +58,7 @@ class NetworkGuard:
                 raise ParamError('auth_key_file', str(err)) from None
         self._forged_topics = {}
         self._aborting = None
+        self._sensors_seen = set()
         self._barrier_open = None
         self._topics = {}                # publisher: its resolved topic name (`signed`)
         # (topic, by_name): topics that must have one publisher at the start; by_name counts
@@ -106,15 +107,30 @@ class NetworkGuard:
         self.get_logger().error(f'stopping the network: {reason}')
         self.pub_abort.publish(String(data=f'{self.get_name()}: {reason}'))
         # Latched, but only while this node lives: it stays until every node of the network
-        # (N sensors, the monitor, itself) has matched the topic, or ABORT_LINGER has passed,
-        # so that a node still starting up (the monitor is the slowest) hears it too.
+        # has matched the topic, or ABORT_LINGER has passed, so that a node still starting up
+        # (the monitor is the slowest) hears it too.
         self._aborting = (time.monotonic(), self.wall_timer(0.05, self._linger))
+
+    def _audience(self):
+        """
+        Return how many nodes an abort waits for: the sensors there are, monitor and plant.
+
+        A sensor is there once its estimate topic has had a publisher in the graph (one that
+        never came, e.g. the reason for a start timeout, is not waited for); the monitor and
+        the plant (plant mode) always are: they may be starting still.
+        """
+        from .common import sensor_topic
+
+        seen = self._sensors_seen
+        seen.update(j for j in range(1, self.scenario.N + 1) if j not in seen
+                    and self.nodes_on(sensor_topic(j, 'estimate'), publishers=True))
+        return len(seen) + 1 + int(self.scenario.timing is None)
 
     def _linger(self):
         from .common import flush
 
         began, timer = self._aborting
-        if (self.pub_abort.get_subscription_count() >= self.scenario.N + 2
+        if (self.pub_abort.get_subscription_count() >= self._audience()
                 or time.monotonic() - began > ABORT_LINGER):
             self.destroy_timer(timer)
             flush(self.pub_abort)
