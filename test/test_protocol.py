@@ -250,12 +250,22 @@ def test_endpoint_barrier_and_ready_flags():
     counts['a'] = 2
     assert b.ready() and b.missing() == []
     assert startup.EndpointBarrier().ready()
-    # Enough readers, but not the named peer: not ready, and the peer is named.
-    absent = ['the monitor']
-    b.expect('s1/estimate', lambda: 2, 2, lambda: absent)
-    assert not b.ready()
+    # Enough readers, but not the named peer: not ready, and the peer is named. The peers
+    # are asked for only when the counts are met, at most every names_period.
+    now = [0.0]
+    b = startup.EndpointBarrier(clock=lambda: now[0])
+    counts['a'] = 1
+    absent, asked = ['the monitor'], []
+    b.expect('s1/consensus', lambda: counts['a'], 2)
+    b.expect('s1/estimate', lambda: 2, 2, lambda: asked.append(1) or absent)
+    assert not b.ready() and asked == []
+    counts['a'] = 2
+    assert not b.ready() and len(asked) == 1
     assert b.missing() == ['s1/estimate (2/2; not yet the monitor)']
     absent.clear()
+    asked.clear()
+    assert not b.ready() and asked == []              # asked 0 s ago
+    now[0] = b.names_period
     assert b.ready() and b.missing() == []
     flags = startup.ReadyFlags([1, 2], monitor=True)
     assert flags.add('sensor', 1) and not flags.add('sensor', 1)

@@ -30,7 +30,9 @@ steps again.
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+# scipy.special, not scipy.stats: the same functions scipy.stats.chi2 evaluates (bit for bit),
+# for a quarter of the import time (the monitor imports this at start).
+from scipy import special
 
 from .indices import index_recursion
 from .lti import closed_loop, with_covariances
@@ -87,7 +89,7 @@ class _SensorModel:
         self.cov = np.array([[2.0 * np.sum(a * b.T) for b in MX] for a in MX])
         mu, var = self.mean[0], self.cov[0, 0]
         self.g, self.h = var / (2.0 * mu), 2.0 * mu ** 2 / var
-        self.bounds = tuple(float(self.g * stats.chi2.ppf(q, self.h))
+        self.bounds = tuple(float(self.g * 2.0 * special.gammaincinv(self.h / 2.0, q))
                             for q in (alpha / 2, 1 - alpha / 2))
         # r = c / NIS, delta method about the means.
         r0 = self.mean[1:] / mu
@@ -158,11 +160,11 @@ class ConsistencyMonitor:
         nis = float(np.einsum('ka,ka->', nus, sol) / W)
         c = np.array([np.einsum('ka,ka->', nus[t:], sol[:W - t]) / (W - t) for t in self.lags])
         r = c / nis if nis > 0 else np.zeros_like(c)
-        F = stats.chi2.cdf(nis / model.g, model.h)
+        F = special.chdtr(model.h, nis / model.g)
         p_nis = float(min(1.0, 2.0 * min(F, 1.0 - F)))
         d = r - model.r_expected
         wald = float(d @ np.linalg.solve(model.r_cov, d))
-        p_corr = float(stats.chi2.sf(wald, len(self.lags)))
+        p_corr = float(special.chdtrc(len(self.lags), wald))
         ratio = nis / model.mean[0]
         if p_nis < self.alpha_nis:
             finding = 'larger' if ratio > 1 else 'smaller'

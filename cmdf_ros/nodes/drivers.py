@@ -68,9 +68,8 @@ class DriversNode(common.CmdfNode):
                                                common.RELIABLE_ALL)
         self._truth = codec.TruthCodec(scenario.n, [s.m for s in scenario.sensors])
         self.flushed = (self.pub_truth, *self.pubs)
-        for i, (inp, pub) in enumerate(zip(self.inputs, self.pubs), start=1):
-            self.barrier.expect(inp.topic, pub.get_subscription_count, 1,
-                                self.absent_readers(inp.topic, [common.sensor_role(i)]))
+        for inp, pub in zip(self.inputs, self.pubs):
+            self.barrier.expect(inp.topic, pub.get_subscription_count, 1)
         self.barrier.expect(common.TRUTH_TOPIC, self.pub_truth.get_subscription_count, 1,
                             self.absent_readers(common.TRUTH_TOPIC, [common.MONITOR_ROLE]))
         from .timed import ros_now

@@ -113,10 +113,11 @@ class PlantNode(common.CmdfNode):
                 Float64MultiArray, common.sensor_topic(i, 'estimate'),
                 self._estimate_callback(i), qos, raw=True) for i in range(1, N + 1)]
         barrier = self.barrier
+        # Counted only: each sensor's ready flag already names it (N graph queries per check
+        # of the barrier would cost seconds at N = 100).
         for i, pub in enumerate(self.pubs_meas, start=1):
-            topic = common.sensor_topic(i, 'measurement')
-            barrier.expect(topic, pub.get_subscription_count, 1 + cfg.extra_readers,
-                           self.absent_readers(topic, [common.sensor_role(i)]))
+            barrier.expect(common.sensor_topic(i, 'measurement'), pub.get_subscription_count,
+                           1 + cfg.extra_readers)
         truth_readers = int(cfg.wait_for_monitor) + cfg.extra_readers
         if truth_readers:
             barrier.expect(common.TRUTH_TOPIC, self.pub_truth.get_subscription_count,

@@ -25,7 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core import identify as ident
 from ..core import lti
 from ..core.consistency import ConsistencyMonitor
 from ..core.errors import NotStabilisableError
@@ -88,22 +87,29 @@ class DataCheck:
             if window:
                 self.consistency = ConsistencyMonitor(scenario, window=window)
             if self.every:
-                self._loop = lti.closed_loop(scenario)
-                ident.check_identifiable(self._loop, lti.Parametrisation.of(
-                    scenario, Q_structure, R_structure), self.lags)
-                self.burn_in = ident.default_burn_in(scenario, self._loop)
+                self._setup_identification(scenario)
         except NotStabilisableError as err:
             self.consistency, self.every = None, 0
             self.refused = f'no steady state at L = {scenario.L}: {err}'
-        except ident.Unidentifiable as err:
-            self.every = 0
-            self.refused = str(err)
         if self.refused:
             self._log('warning', f'data checks: {self.refused}')
-        self._e = deque(maxlen=max(int(history), ident.min_steps(self.lags)))
+        self._e = deque(maxlen=max(int(history), _ident().min_steps(self.lags))
+                        if self.every else 0)
         self._stretch = 0                       # complete steps in a row, burn-in included
         self._last = None
         self.identified = None
+
+    def _setup_identification(self, scenario):
+        ident = _ident()
+        self._loop = lti.closed_loop(scenario)
+        try:
+            ident.check_identifiable(self._loop, lti.Parametrisation.of(
+                scenario, *self.structures), self.lags)
+        except ident.Unidentifiable as err:
+            self.every = 0
+            self.refused = str(err)
+            return
+        self.burn_in = ident.default_burn_in(scenario, self._loop)
 
     def add(self, k, ests):
         """
@@ -154,7 +160,7 @@ class DataCheck:
         self._stretch += 1
         if self._stretch > self.burn_in:
             self._e.append(np.concatenate([nu[i] for i in self.ids]))
-        if k % self.every or len(self._e) < ident.min_steps(self.lags):
+        if k % self.every or len(self._e) < _ident().min_steps(self.lags):
             return None
         self.identified = self.identify(k, np.array(self._e))
         return self.identified
@@ -163,8 +169,8 @@ class DataCheck:
         """Identify the covariances from stacked innovations e (T, m_tot); an `Identified`."""
         Qs, Rs = self.structures
         try:
-            res = ident.identify_innovations(self.scenario, e, self.lags, Qs, Rs,
-                                             loop=self._loop, check=False)
+            res = _ident().identify_innovations(self.scenario, e, self.lags, Qs, Rs,
+                                                loop=self._loop, check=False)
         except (ValueError, NotStabilisableError, np.linalg.LinAlgError) as err:
             return Identified(k, refused=f'identification failed: {err}')
         return Identified(k, res)
@@ -182,7 +188,7 @@ class DataCheck:
         if found is None:
             if self.refused:
                 return 1, f'no identification: {self.refused}', {}
-            return None, (f'waiting for {ident.min_steps(self.lags)} complete steps after a '
+            return None, (f'waiting for {_ident().min_steps(self.lags)} complete steps after a '
                           f'burn-in of {self.burn_in}'), {'steps_kept': len(self._e)}
         if found.result is None:
             return 1, found.summary(self.ids), {}
@@ -200,3 +206,14 @@ class DataCheck:
             names = ', '.join(str(self.ids[a]) for a in over)
             return 1, f'overconfident (sensors {names}): {found.summary(self.ids)}', values
         return 0, found.summary(self.ids), values
+
+
+def _ident():
+    """
+    Return core.identify, imported when first needed.
+
+    It loads scipy.optimize and scipy.stats (most of a monitor's start-up), which a monitor
+    that does not identify never needs.
+    """
+    from ..core import identify
+    return identify

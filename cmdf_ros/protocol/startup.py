@@ -14,9 +14,14 @@ class EndpointBarrier:
     monitor']``: a count alone lets any tool on the topic stand in for a node of the network.
     """
 
-    def __init__(self):
+    names_period = 0.25
+    """Seconds between two checks of the named peers (graph queries cost, at N = 100)."""
+
+    def __init__(self, clock=time.monotonic):
         """Start with no expectations (an empty barrier is ready)."""
         self._checks = []
+        self._clock = clock
+        self._named_at = None
 
     def expect(self, description, count, required, absent=None):
         """Require count() >= required, and no absent() peer, for the endpoint `description`."""
@@ -34,9 +39,19 @@ class EndpointBarrier:
         return out
 
     def ready(self):
-        """Tell whether every endpoint is matched, by every peer named."""
-        return all(count() >= required and not absent()
-                   for _, count, required, absent in self._checks)
+        """
+        Tell whether every endpoint is matched, by every peer named.
+
+        The counts are checked every time; the peers (graph queries) only once every count
+        is met, and then at most every `names_period` seconds.
+        """
+        if not all(count() >= required for _, count, required, _ in self._checks):
+            return False
+        now = self._clock()
+        if self._named_at is not None and now - self._named_at < self.names_period:
+            return False
+        self._named_at = now
+        return not any(absent() for _, _, _, absent in self._checks)
 
 
 def _nobody():
