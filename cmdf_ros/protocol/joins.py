@@ -146,6 +146,9 @@ class StepAssembler:
         self.next_step = 1
         self._truth = {}
         self._estimates = {}
+        # step -> the ids its estimates went without, kept as they come: one left_out per
+        # estimate, not one per estimate every time one comes (O(N^2) a step at N = 100).
+        self._without = {}
         self._first = {}
         # id -> None (absent: not waited for) or the first step it is waited for again.
         self.absent = {}
@@ -177,6 +180,10 @@ class StepAssembler:
         if sender in got:
             return 'duplicate'
         got[sender] = estimate
+        if self._left_out is not None:
+            left = self._left_out(estimate)
+            if left:
+                self._without.setdefault(step, set()).update(left)
         if sender in self.absent:
             back = self.absent[sender]
             self.absent[sender] = step if back is None else min(back, step)
@@ -187,13 +194,13 @@ class StepAssembler:
         if self._left_out is None or not self.has_truth(k) or not ests or now is None:
             return False
         missing = {i for i in self._expected(k) if i not in ests}
-        unexplained = missing - self.went_without(ests)
+        unexplained = missing - self._without.get(k, set())
         if unexplained:
             # A sensor that died after its last round of k but before its estimate left no
             # trace in k; its neighbours go without it in k + 1: evidence for k too.
-            for later, got in self._estimates.items():
+            for later, left in self._without.items():
                 if later > k:
-                    unexplained -= self.went_without(got)
+                    unexplained -= left
         return self._evidence.held(k, not unexplained, now, grace)
 
     def settling(self):
@@ -219,7 +226,7 @@ class StepAssembler:
     def begin(self, step):
         """Start at `step` (a time-triggered network's first step): nothing before it counts."""
         self.next_step = int(step)
-        for table in (self._truth, self._estimates, self._first):
+        for table in (self._truth, self._estimates, self._without, self._first):
             for k in [k for k in table if k < step]:
                 del table[k]
 
@@ -229,7 +236,10 @@ class StepAssembler:
         while True:
             k = self.next_step
             ests = self._estimates.get(k, {})
-            complete = self.has_truth(k) and all(i in ests for i in self._expected(k))
+            # Fewer estimates than sensors waited for at least: not complete (no O(N) check
+            # on every estimate that comes).
+            complete = (len(ests) >= len(self.ids) - len(self.absent) and self.has_truth(k)
+                        and all(i in ests for i in self._expected(k)))
             # Overdue when the oldest part waiting (of k or of a later step) is too old, so
             # that a step whose parts all went missing does not block the ones after it.
             overdue = (timeout is not None and now is not None and bool(self._first)
@@ -245,6 +255,7 @@ class StepAssembler:
                         self.absent[i] = None
             out.append((k, self._truth.pop(k, None), self._estimates.pop(k, {})))
             self._first.pop(k, None)
+            self._without.pop(k, None)
             self._evidence.forget(k)
             self.next_step += 1
             for i in [i for i, back in self.absent.items()
