@@ -493,16 +493,19 @@ def test_a_sensor_left_behind_skips_its_backlog_and_rejoins():
     d.on_round(2, 0, 1, _pair())     # the neighbours in step with it: it works through them
     assert d.joining is None and d.busy and d.step == 2 and calls == []
     d.on_round(6, 0, 3, _pair())     # 5 ahead of its last finished step, more than 4
-    assert calls == [(1, 8)] and d.joining == 8 and not d.busy
-    assert d.counters['dropped'] == 6 and d.collecting == (8, 0)   # steps 2 (running) to 7
-    assert not d.on_neighbour_estimate(6, 1, np.zeros(1), np.eye(1))   # older than step 7
-    assert d.on_neighbour_estimate(8, 1, np.ones(1), 3 * np.eye(1))
-    assert d.rejoined == (1, 8) and d.finished == 8 and np.array_equal(d.filt.P, 3 * np.eye(1))
-    d.on_measurement(9, y)
-    d.on_round(9, 0, 1, _pair())
-    d.on_round(9, 0, 3, _pair())
-    assert got == [1, 9]
+    # It joins at the neighbours' step 6 (not at its newest measurement, 8: the neighbours
+    # may be behind the plant too), keeping the measurements from there.
+    assert calls == [(1, 6)] and d.joining == 6 and not d.busy
+    assert d.counters['dropped'] == 4 and d.collecting == (6, 0)   # steps 2 (running) to 5
+    assert not d.on_neighbour_estimate(4, 1, np.zeros(1), np.eye(1))   # older than step 5
+    assert d.on_neighbour_estimate(6, 1, np.ones(1), 3 * np.eye(1))
+    assert d.rejoined == (1, 6) and d.finished == 6 and np.array_equal(d.filt.P, 3 * np.eye(1))
+    for k in (7, 8):                 # its queued measurements, with the neighbours
+        d.on_round(k, 0, 1, _pair())
+        d.on_round(k, 0, 3, _pair())
+    assert got == [1, 7, 8]
     # A neighbour far ahead but no backlog (e.g. this sensor's measurements are late): no skip.
+    d.on_measurement(9, y)
     d.on_round(20, 0, 3, _pair())
     assert d.joining is None and len(calls) == 1
 

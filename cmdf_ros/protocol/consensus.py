@@ -101,14 +101,12 @@ class ConsensusDriver:
     ``hold=True`` queues measurements until `release` (the node's start barrier).
 
     Catching up: a running sensor left behind (a starved or paused process) has more than
-    `catch_up` steps of measurements queued while an in-neighbour already sends rounds more
-    than `catch_up` steps ahead. Working through the backlog cannot work: its neighbours'
-    messages of those steps are gone or dropped as foreign, so it would run degraded at the
-    rate for ever, never gaining. It drops the backlog (and the running step; counted
-    ``dropped``) and rejoins as a restarted sensor does, at the newest measurement:
-    ``on_catch_up(last_finished, joining)`` tells the node to listen for an in-neighbour's
-    posterior. Both conditions are needed: a burst (every measurement at once) queues a
-    backlog with the neighbours in step; a neighbour's traffic alone is not a backlog.
+    `catch_up` steps of measurements queued while an in-neighbour sends rounds as far ahead.
+    Its neighbours' messages of the backlog are gone or dropped as foreign, so it would run
+    degraded at the rate for ever, never gaining. It drops the backlog (and the running step;
+    counted ``dropped``) and rejoins as a restarted sensor does, at the neighbours' step;
+    ``on_catch_up(last_finished, joining)`` tells the node to listen for their estimates.
+    Both conditions are needed: a burst queues a backlog with the neighbours in step.
     """
 
     def __init__(self, filt, L, send_round, send_estimate, deadline=0.0,
@@ -232,14 +230,17 @@ class ConsensusDriver:
         ran = self.finished
         if not (self.catch_up > 0 and self.rejoin_enabled and self.joining is None and ran
                 and self._queued - ran > self.catch_up
-                and self._newest_round - ran > self.catch_up and self._measurements):
+                and self._newest_round - ran > self.catch_up):
             return
-        newest = self._measurements.pop()
-        self.counters.inc('dropped', len(self._measurements) + int(self.busy))
-        self._measurements = deque([newest])
+        # At the step the neighbours are at, not at the newest measurement: on a loaded
+        # machine the plant may be far ahead of everyone, and a neighbour's estimate of a
+        # step it has not reached yet would never come.
+        self.joining = min(self._queued, self._newest_round)
+        kept = deque((k, y) for k, y in self._measurements if k >= self.joining)
+        self.counters.inc('dropped', len(self._measurements) - len(kept) + int(self.busy))
+        self._measurements = kept
         self.busy = False
         self._own = None
-        self.joining = newest[0]
         for key in [key for key in self._pending if key[0] < self.joining]:
             del self._pending[key]
         if self._on_catch_up is not None:
