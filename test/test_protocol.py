@@ -493,6 +493,8 @@ def test_a_sensor_left_behind_skips_its_backlog_and_rejoins():
     d.on_round(2, 0, 1, _pair())     # the neighbours in step with it: it works through them
     assert d.joining is None and d.busy and d.step == 2 and calls == []
     d.on_round(6, 0, 3, _pair())     # 5 ahead of its last finished step, more than 4
+    assert calls == [] and d.busy    # but neighbour 1 is in step: both catch up on buffers
+    d.on_round(7, 0, 1, _pair())     # now every neighbour is that far ahead
     # It joins at the neighbours' step 6 (not at its newest measurement, 8: the neighbours
     # may be behind the plant too), keeping the measurements from there.
     assert calls == [(1, 6)] and d.joining == 6 and not d.busy

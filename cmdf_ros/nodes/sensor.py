@@ -27,8 +27,8 @@ from .sensor_params import SensorParams
 from .. import codec
 from ..core.cmdf import SensorFilter
 from ..core.indices import phi_terms
-from ..protocol.consensus import AutoDeadline
 from ..protocol.consensus import ConsensusDriver
+from ..protocol.deadline import AutoDeadline
 from ..protocol.health import covariance_watch
 
 MEASUREMENT_WINDOW = 10000

@@ -15,6 +15,7 @@ import numpy as np
 from ..codec import COUNTER_NAMES
 from ..codec import FAULT_COUNTERS
 from ..core.cmdf import RoundTerms
+from .deadline import AutoDeadline
 
 
 class Counters:
@@ -39,31 +40,6 @@ class Counters:
     def faults(self):
         """Return {name: count} of the fault counters that are not zero."""
         return {c: self._counts[c] for c in FAULT_COUNTERS if self._counts[c]}
-
-
-class AutoDeadline:
-    """
-    A round deadline that follows the measured round times.
-
-    It is `factor` times the slowest of the last `window` complete rounds, never below
-    `floor` nor above `cap` (seconds).
-
-    A dead neighbour then costs about `floor` in normal operation instead of a fixed 5 s,
-    while a machine that slows down (every round slower) stretches the deadline with it,
-    so that a slow but live neighbour is not dropped.
-    """
-
-    def __init__(self, floor, cap=5.0, factor=20.0, window=200):
-        """Start at `floor` (no round measured yet)."""
-        self.floor, self.cap, self.factor = float(floor), float(cap), float(factor)
-        self._times = deque(maxlen=int(window))
-        self.value = self.floor
-
-    def observe(self, seconds):
-        """Take the duration of one complete round; return the deadline now."""
-        self._times.append(seconds)
-        self.value = min(self.cap, max(self.floor, self.factor * max(self._times)))
-        return self.value
 
 
 class ConsensusDriver:
@@ -101,7 +77,7 @@ class ConsensusDriver:
     ``hold=True`` queues measurements until `release` (the node's start barrier).
 
     Catching up: a running sensor left behind (a starved or paused process) has more than
-    `catch_up` steps of measurements queued while an in-neighbour sends rounds as far ahead.
+    `catch_up` steps of measurements queued while its in-neighbours send rounds as far ahead.
     Its neighbours' messages of the backlog are gone or dropped as foreign, so it would run
     degraded at the rate for ever, never gaining. It drops the backlog (and the running step;
     counted ``dropped``) and rejoins as a restarted sensor does, at the neighbours' step;
@@ -151,7 +127,7 @@ class ConsensusDriver:
         # Below max_ahead: the neighbours' traffic of the step it rejoins at is still kept.
         self.catch_up = min(int(catch_up), self.max_ahead // 2)
         self._on_catch_up = on_catch_up
-        self._newest_round = 0    # newest step of any in-neighbour's round message
+        self._newest = {}         # in-neighbour -> newest step of its round messages
 
     @property
     def collecting(self):
@@ -197,8 +173,8 @@ class ConsensusDriver:
         if sender not in self._neighbour_set or not 0 <= rnd < self.L:
             self.counters.inc('foreign')
             return
-        if step > self._newest_round:
-            self._newest_round = step
+        if step > self._newest.get(sender, 0):
+            self._newest[sender] = step
             self._catch_up()
         key = (step, rnd)
         current = self.collecting
@@ -229,13 +205,19 @@ class ConsensusDriver:
         """Skip the backlog and rejoin when left behind (see the class docstring)."""
         ran = self.finished
         if not (self.catch_up > 0 and self.rejoin_enabled and self.joining is None and ran
-                and self._queued - ran > self.catch_up
-                and self._newest_round - ran > self.catch_up):
+                and self._queued - ran > self.catch_up):
+            return
+        # Every in-neighbour that is not gone must be that far ahead: a neighbour in step is
+        # behind as well, and both catch up on their buffers (after a death everyone is
+        # behind the plant, and a restarted sensor starts ahead of its neighbours).
+        live = [self._newest.get(j, 0) for j in self.neighbours
+                if not (j in self.absent and self.absent[j] is None)]
+        if not live or min(live) - ran <= self.catch_up:
             return
         # At the step the neighbours are at, not at the newest measurement: on a loaded
         # machine the plant may be far ahead of everyone, and a neighbour's estimate of a
         # step it has not reached yet would never come.
-        self.joining = min(self._queued, self._newest_round)
+        self.joining = min(self._queued, min(live))
         kept = deque((k, y) for k, y in self._measurements if k >= self.joining)
         self.counters.inc('dropped', len(self._measurements) - len(kept) + int(self.busy))
         self._measurements = kept
