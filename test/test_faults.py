@@ -399,6 +399,11 @@ def test_a_sensor_killed_from_outside_is_a_fault_not_the_end(tmp_path, restart):
             netutil.stop(proc)
     assert rc == 0, err
     assert 'sensor 3 (pid' in err and 'died by signal SIGKILL' in err
+    # cmdf-launch removed the shared memory its killed child left (children.clean_shm).
+    shm = subprocess.run([sys.executable, os.path.join(sys.prefix, 'tools', 'fastdds',
+                                                       'fastdds.py'), 'shm', 'clean'],
+                         capture_output=True, text=True, timeout=60)
+    assert '0 zombie ports cleaned' in shm.stdout, shm.stdout
     records = netutil.read_record(record)
     assert [r['k'] for r in records] == list(range(1, steps + 1))
     missing = [r['k'] for r in records if '3' not in r['estimates']]

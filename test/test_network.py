@@ -285,8 +285,9 @@ def test_a_run_leaves_no_file_in_the_temp_dir(tmp_path, keep):
     A normal run removes its run folder (children's output, ROS logs); --keep-logs keeps it.
 
     The launcher gets a private TMPDIR and no ROS_LOG_DIR, so everything it would leave
-    behind lands there. The domain lock folder (cmdf_ros_domains, one small lock file per id)
-    is meant to stay: it is how concurrent launchers keep off each other's ids.
+    behind lands there; the shared memory of its nodes is cleaned too. The domain lock
+    folder (cmdf_ros_domains, one small lock file per id) is meant to stay: it is how
+    concurrent launchers keep off each other's ids.
     """
     tmp = tmp_path / 'tmp'
     tmp.mkdir()
@@ -299,6 +300,13 @@ def test_a_run_leaves_no_file_in_the_temp_dir(tmp_path, keep):
     assert rc == 0, (rc, err)
     report = json.loads(out)
     assert report['steps'] == 5
+    # Nor in shared memory: what the nodes' Fast DDS left in /dev/shm is removed at the end
+    # (tools.launch.children.clean_shm); the tool finds nothing left to clean.
+    shm = subprocess.run([sys.executable, os.path.join(sys.prefix, 'tools', 'fastdds',
+                                                       'fastdds.py'), 'shm', 'clean'],
+                         capture_output=True, text=True, timeout=60)
+    assert ('0 zombie ports cleaned' in shm.stdout
+            and '0 zombie segments cleaned' in shm.stdout), shm.stdout
     left = sorted(p.name for p in tmp.iterdir() if p.name != 'cmdf_ros_domains')
     if not keep:
         assert left == [] and report['logs'] is None, (left, err)

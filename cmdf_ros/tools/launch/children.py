@@ -9,6 +9,7 @@ import fcntl
 import functools
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -263,3 +264,29 @@ def stop_all(children, grace_int=GRACE_INT, grace_term=GRACE_TERM):
         end = time.monotonic() + grace
         while time.monotonic() < end and any(c.poll() is None for c in running):
             time.sleep(0.05)
+
+
+def clean_shm(env):
+    """
+    Remove what Fast DDS processes that died left in shared memory (`fastdds shm clean`).
+
+    Every run leaves SHM ports and segments of its nodes in /dev/shm (measured: 15 ports and
+    7 segments after a cv2d run, more with killed processes); this machine had 13 000 such
+    files (2.5 GB) after some hundred test runs, and new participants were seen not to
+    discover some of the others for a minute (Fast DDS #5053, #2790 and their kin). The tool
+    removes only files whose owner is gone (it checks their locks). Without it nothing
+    happens.
+    """
+    script = os.path.join(sys.prefix, 'tools', 'fastdds', 'fastdds.py')
+    if os.path.isfile(script):
+        argv = [sys.executable, script]
+    else:
+        tool = shutil.which('fastdds', path=env.get('PATH'))
+        if tool is None:
+            return
+        argv = [tool]
+    try:
+        subprocess.run(argv + ['shm', 'clean'], env=env, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        pass

@@ -13,7 +13,8 @@ import sys
 import tempfile
 import time
 
-from .children import child_env, Child, MONITOR_NICE, node_commands, pick_domain, stop_all
+from .children import child_env, Child, clean_shm, MONITOR_NICE, node_commands, pick_domain
+from .children import stop_all
 from .faults import Faults
 from ..cli import CliError, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from ..progress import StepCounter
@@ -149,6 +150,8 @@ def run(args, checked, stream=None):
         stop_all(children)
         for s, handler in old.items():
             signal.signal(s, handler)
+        # The nodes' shared memory outlives them, killed or not (children.clean_shm).
+        clean_shm(env)
         if lock is not None:
             lock.close()
     tail.poll()
