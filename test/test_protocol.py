@@ -667,3 +667,20 @@ def test_local_bus_delivers_in_order_and_never_re_enters_a_driver():
     assert got[2] == [(5, 0, 1, 'a'), (6, 0, 1, 'b')]
     assert got[1] == [(5, 1, 2, 'answer'), (6, 1, 2, 'answer')] and not tasks
     assert bus.delivered == 4
+
+
+def test_a_neighbour_steps_behind_is_not_revived_by_its_old_rounds():
+    """Its rounds of long-finished steps do not make it waited for (a deadline every step)."""
+    d, sent, estimates, now = _single(L=1)
+    d.on_measurement(1, np.array([0.5]))
+    d.on_round(1, 0, 1, _pair())
+    now[0] = 1.5
+    assert d.check_deadline() and d.absent == {3: None}
+    for k in (2, 3, 4):
+        d.on_measurement(k, np.array([0.5]))
+        d.on_round(k, 0, 1, _pair())
+    assert estimates == [1, 2, 3, 4]
+    d.on_round(2, 0, 3, _pair())              # 3 is two steps behind: still not waited for
+    assert d.absent == {3: None}
+    d.on_round(4, 0, 3, _pair())              # of the step just finished: back from step 5
+    assert d.absent == {3: 5}

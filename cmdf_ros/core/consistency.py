@@ -160,11 +160,13 @@ class ConsistencyMonitor:
         nis = float(np.einsum('ka,ka->', nus, sol) / W)
         c = np.array([np.einsum('ka,ka->', nus[t:], sol[:W - t]) / (W - t) for t in self.lags])
         r = c / nis if nis > 0 else np.zeros_like(c)
-        F = special.chdtr(model.h, nis / model.g)
+        F = special.chdtr(model.h, max(nis / model.g, 0.0))
         p_nis = float(min(1.0, 2.0 * min(F, 1.0 - F)))
         d = r - model.r_expected
         wald = float(d @ np.linalg.solve(model.r_cov, d))
-        p_corr = float(special.chdtrc(len(self.lags), wald))
+        # A Wald statistic a rounding below 0 (ill-conditioned r_cov): p = 1, as
+        # scipy.stats gives, not the NaN of chdtrc.
+        p_corr = float(special.chdtrc(len(self.lags), max(wald, 0.0)))
         ratio = nis / model.mean[0]
         if p_nis < self.alpha_nis:
             finding = 'larger' if ratio > 1 else 'smaller'

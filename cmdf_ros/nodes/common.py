@@ -101,6 +101,23 @@ def sensor_role(j):
     return (f'sensor {int(j)}', sensor_topic(j, 'estimate'))
 
 
+def estimate_roles(i, readers, timing):
+    """
+    Return the roles that must read sensor i's estimates, for `readers` expected readers.
+
+    With timing: the monitor. In plant mode 2 are the lockstep plant and the monitor; 1 is
+    the monitor in rate mode, but the plant in a lockstep network without a monitor, so
+    either will do. More are counted only.
+    """
+    if readers <= 0:
+        return []
+    if timing is not None:
+        return [MONITOR_ROLE]
+    if readers == 1:
+        return [('the monitor or the plant', (INDICES_TOPIC, sensor_topic(i, 'measurement')))]
+    return [MONITOR_ROLE, plant_role(i)]
+
+
 class CmdfNode(NetworkGuard, Node):
     """
     What every cmdf_ros node shares: parameters, scenario, start barrier, done and stop.

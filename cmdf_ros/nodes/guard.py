@@ -199,14 +199,16 @@ class NetworkGuard:
         Return a callable for EndpointBarrier.expect: the `roles` that do not read `topic`.
 
         A role is (who, own): the node of the network that alone publishes topic `own` (the
-        monitor the indices, the plant s<i>/measurement, sensor j s<j>/estimate), whatever
-        it is named; it is there when one of its nodes also has a reader on `topic`.
+        monitor the indices, the plant s<i>/measurement, sensor j s<j>/estimate; a tuple of
+        topics: any of those nodes), whatever it is named; it is there when one of its nodes
+        also has a reader on `topic`.
         """
         def absent():
             readers = set(self.nodes_on(topic, publishers=False))
             out = []
             for who, own in roles:
-                nodes = set(self.nodes_on(own, publishers=True))
+                nodes = {n for t in ((own,) if isinstance(own, str) else own)
+                         for n in self.nodes_on(t, publishers=True)}
                 if not nodes & readers:
                     out.append(f'{who} ({", ".join(sorted(nodes))})' if nodes else who)
             return out

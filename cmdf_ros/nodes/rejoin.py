@@ -44,7 +44,7 @@ class RejoinMixin:
         """Left behind, the driver skips its backlog: rejoin, as a restarted sensor does."""
         self.get_logger().warning(
             f'left behind: finished step {finished} while the network is beyond step '
-            f'{finished + self.cfg.catch_up}; skipping to step {joining} and rejoining')
+            f'{finished + self.driver.catch_up}; skipping to step {joining} and rejoining')
         self._listen_to_neighbours()
         self._after_measurement()
 

@@ -127,31 +127,33 @@ class SensorNode(RejoinMixin, common.CmdfNode):
                                 self.sub_measurement.get_publisher_count, 1)
         else:
             self._timed_setup(scenario, i)
-        # Consensus traffic is only needed when there are rounds to run; the neighbours in
-        # this process (sensor_group) get it over the local bus, not DDS.
-        links = self.neighbours if self.L > 0 else ()
-        self._local = tuple(j for j in links if self.bus is not None and j in self.bus.ids)
-        links = tuple(j for j in links if j not in self._local)
+        # Consensus traffic is only needed when there are rounds to run. It reads its
+        # in-neighbours' rounds and is read by its out-neighbours (the same in an undirected
+        # graph); those in this process (sensor_group) use the local bus, not DDS.
+        here = self.bus.ids if self.bus is not None else ()
+        ins = self.neighbours if self.L > 0 else ()
+        outs = tuple(k for k in range(1, scenario.N + 1) if k != i and self.L > 0
+                     and i in scenario.in_neighbours(k))
+        self._local = tuple(k for k in outs if k in here)
+        ins = tuple(j for j in ins if j not in here)
+        outs = tuple(k for k in outs if k not in here)
         if self.bus is not None:
             self.bus.join(i, self.driver.on_round)
         self.subs_round = [
             self.create_subscription(Float64MultiArray, common.sensor_topic(j, 'consensus'),
-                                     self._round_callback(j), qos, raw=True) for j in links]
+                                     self._round_callback(j), qos, raw=True) for j in ins]
         barrier = self.barrier
         readers = _estimate_readers(cfg.estimate_subscribers, self.timing)
-        # Named, not only counted: a tool reading the estimates is not the plant or monitor.
-        roles = [common.MONITOR_ROLE][:readers]
-        if self.timing is None and readers >= 2:
-            roles.append(common.plant_role(i))
         barrier.expect(common.sensor_topic(i, 'estimate'),
                        self.pub_estimate.get_subscription_count, readers + cfg.extra_readers,
-                       self.absent_readers(common.sensor_topic(i, 'estimate'), roles))
+                       self.absent_readers(common.sensor_topic(i, 'estimate'),
+                                           common.estimate_roles(i, readers, self.timing)))
         if self.L > 0:
             barrier.expect(common.sensor_topic(i, 'consensus') + ' readers',
-                           self.pub_round.get_subscription_count, len(links) + cfg.extra_readers,
+                           self.pub_round.get_subscription_count, len(outs) + cfg.extra_readers,
                            self.absent_readers(common.sensor_topic(i, 'consensus'),
-                                               [common.sensor_role(j) for j in links]))
-        for j, sub in zip(links, self.subs_round):
+                                               [common.sensor_role(k) for k in outs]))
+        for j, sub in zip(ins, self.subs_round):
             barrier.expect(common.sensor_topic(j, 'consensus'), sub.get_publisher_count, 1)
         # A restarted sensor starts from an in-neighbour's posterior (docs/NETWORK.md, Rejoin):
         # listen to their estimates until it is known whether this is a fresh start.

@@ -59,9 +59,9 @@ class ConsensusDriver:
 
     Liveness: an in-neighbour missing at a deadline is marked *absent*: from then on every
     round mixes without waiting for it (its weight folded into the self weight, counted as
-    ``degraded``), in the rest of the running step and after, until a message from it
-    arrives; it is then waited for again from the next step that starts after that message
-    (`absent`). So a neighbour dying mid-step costs one deadline, once. `missed` is, per
+    ``degraded``), in the rest of the running step and after, until a message from it of
+    the step being collected, the one before or a later one arrives; it is then waited for
+    again from the next step that starts after that message (`absent`). So a neighbour dying mid-step costs one deadline, once. `missed` is, per
     sensor id - 1, the number of rounds of the last finished step in which that
     in-neighbour's terms were replaced by the own ones.
 
@@ -173,17 +173,20 @@ class ConsensusDriver:
         if sender not in self._neighbour_set or not 0 <= rnd < self.L:
             self.counters.inc('foreign')
             return
-        if step > self._newest.get(sender, 0):
-            self._newest[sender] = step
-            self._catch_up()
         key = (step, rnd)
         current = self.collecting
-        if step <= current[0] + self.max_ahead:
+        if current[0] - 1 <= step <= current[0] + self.max_ahead:
             self._heard[sender] = max(self._heard.get(sender, 0), step)
             if sender in self.absent and self.absent[sender] is None:
                 # Alive again: waited for from the next step that starts after this message.
+                # Not on an older one: a neighbour steps behind would be waited for, missed
+                # at the deadline and revived again, one deadline every step.
                 running = self.step if self.busy else self.finished
                 self.absent[sender] = max(step, running + 1)
+        if step > self._newest.get(sender, 0):
+            self._newest[sender] = step
+            self._catch_up()
+            current = self.collecting
         if key < current:
             self.counters.inc('stale')
             return
