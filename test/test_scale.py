@@ -151,3 +151,23 @@ def test_neighbours_in_one_process_exchange_rounds_without_dds(tmp_path):
     assert readers == {'1': ['sensor_6'], '2': [], '3': ['sensor_4'], '4': ['sensor_3'],
                        '5': [], '6': ['sensor_1']}, readers
     _check(netutil.read_record(record), path, steps, L)
+
+
+@pytest.mark.parametrize('per_process', [1, 3])
+def test_a_directed_ring_one_process_each_and_all_in_one(tmp_path, per_process):
+    """
+    A ring of 3 with one-way weights: sensor i reads only i - 1, and is read only by i + 1.
+
+    Its consensus topic must be read by its out-neighbour (not its in-neighbour, which never
+    subscribes), and in one process its rounds go to the sensor that mixes them: the
+    estimates are the core's, with no fault counted.
+    """
+    N, L, steps = 3, 2, 30
+    path = scale_scenario(tmp_path / 'directed3.yaml', N, L, steps, topology='ring')
+    data = yaml.safe_load(open(path))
+    data['topology']['weights'] = [[0.5, 0.0, 0.5], [0.5, 0.5, 0.0], [0.0, 0.5, 0.5]]
+    with open(path, 'w') as f:
+        yaml.safe_dump(data, f)
+    extra = ['--sensors-per-process', str(per_process)] if per_process > 1 else []
+    records, _, err = _run(tmp_path, path, steps, extra=extra, timeout=90.0)
+    _check(records, path, steps, L)
