@@ -60,8 +60,12 @@ def _launch(tmp_path, name, steps, extra, echo_diagnostics=False):
                         [sys.executable, '-m', 'cmdf_ros.tools.echo', '/diagnostics',
                          '--domain-id', str(dom), '--timeout', str(TIMEOUT)],
                         env=env, stdout=diag_file, stderr=subprocess.DEVNULL)
+            # The echo must be listening before the first step: a short lockstep run can be
+            # over before a late echo matches.
+            waits = ['--diagnostics-subscribers', '1'] if echo_diagnostics else []
             argv = netutil.launch_argv(name, steps, record, dom, timeout=TIMEOUT,
-                                       extra=['--params-file', str(params)] + list(extra))
+                                       extra=['--params-file', str(params)] + waits
+                                       + list(extra))
             rc, out, err = netutil.finish(netutil.start(argv, env), TIMEOUT + 30)
         finally:
             if echo is not None:

@@ -102,7 +102,8 @@ def test_monitor_publishes_the_offline_indices(tmp_path):
             procs.append(netutil.start(echo + [f'{ns}/monitor/steady', '--count', '1'], env))
             procs.append(netutil.start(echo + ['/diagnostics', '--count', '1'], env))
             argv = netutil.launch_argv(name, steps, record, dom, timeout=RUN_TIMEOUT,
-                                       extra=['--namespace', ns, '--indices-subscribers', '1'])
+                                       extra=['--namespace', ns, '--indices-subscribers', '1',
+                                              '--diagnostics-subscribers', '1'])
             procs.append(netutil.start(argv, env))
             rc, out, err = netutil.finish(procs[3], RUN_TIMEOUT + 30)
             assert rc == 0, f'cmdf-launch failed ({rc}):\n{out}\n{err}'
@@ -150,7 +151,9 @@ def test_300_steps_lose_no_round_and_mix_none(tmp_path):
         echo = netutil.start([sys.executable, '-m', 'cmdf_ros.tools.echo', '/diagnostics',
                               '--domain-id', str(dom), '--timeout', str(RUN_TIMEOUT)], env)
         try:
-            argv = netutil.launch_argv(name, steps, record, dom, seed=5, timeout=RUN_TIMEOUT)
+            # The echo listens before step 1: a fast run can be over before it matches.
+            argv = netutil.launch_argv(name, steps, record, dom, seed=5, timeout=RUN_TIMEOUT,
+                                       extra=['--diagnostics-subscribers', '1'])
             rc, out, err = netutil.finish(netutil.start(argv, env), RUN_TIMEOUT + 30)
         finally:
             netutil.stop(echo)

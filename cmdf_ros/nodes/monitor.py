@@ -103,6 +103,8 @@ class MonitorNode(common.CmdfNode):
             self.barrier.expect(common.sensor_topic(i, 'estimate'), sub.get_publisher_count, 1)
         self.barrier.expect(common.INDICES_TOPIC + ' readers',
                             self.pub_indices.get_subscription_count, cfg.indices_subscribers)
+        self.barrier.expect(common.DIAGNOSTICS_TOPIC + ' readers',
+                            self.pub_diag.get_subscription_count, cfg.diagnostics_subscribers)
         self.wait_for_start(cfg.ready_timeout)
         self.wall_timer(cfg.diagnostics_period, self._on_diag_timer)
         # A step settled on the neighbours' evidence goes out when its grace has passed, even

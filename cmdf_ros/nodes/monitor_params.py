@@ -45,3 +45,6 @@ class MonitorParams(common.NodeParams):
     indices_subscribers: int = param(
         0, 'Subscribers monitor/indices must have matched before the monitor reports ready '
            '(lets a test or recorder see step 1).', common.at_least(0))
+    diagnostics_subscribers: int = param(
+        0, 'Subscribers /diagnostics must have matched before the monitor reports ready (a '
+           'viewer that must see the first statuses).', common.at_least(0))

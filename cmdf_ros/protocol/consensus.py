@@ -61,9 +61,9 @@ class ConsensusDriver:
     round mixes without waiting for it (its weight folded into the self weight, counted as
     ``degraded``), in the rest of the running step and after, until a message from it of
     the step being collected, the one before or a later one arrives; it is then waited for
-    again from the next step that starts after that message (`absent`). So a neighbour dying mid-step costs one deadline, once. `missed` is, per
-    sensor id - 1, the number of rounds of the last finished step in which that
-    in-neighbour's terms were replaced by the own ones.
+    again from the next step that starts after that message (`absent`). So a neighbour
+    dying mid-step costs one deadline, once. `missed` is, per sensor id - 1, the number of
+    rounds of the last finished step in which that in-neighbour's terms were replaced.
 
     Fusion coefficients: every round message is a `RoundTerms` (U, V, c) with c the sender's
     coefficient vector (N values, c^(0) = e_sender), mixed with the same effective weights as

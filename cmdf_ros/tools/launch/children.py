@@ -177,7 +177,9 @@ def node_commands(args, scenario, record_path, auth=None, replayed=None):
                     + ros_args(f'sensor_{i}', *own)))
     indices_readers = args.indices_subscribers + (1 if bag else 0)
     monitor = rounds + ['-p', f'record:={os.path.abspath(record_path)}',
-                        '-p', f'indices_subscribers:={indices_readers}']
+                        '-p', f'indices_subscribers:={indices_readers}',
+                        '-p', 'diagnostics_subscribers:='
+                        f'{getattr(args, "diagnostics_subscribers", 0)}']
     if getattr(args, 'identify_every', 0):
         monitor += ['-p', f'identify_every:={args.identify_every}',
                     '-p', f'identify_Q_structure:={args.Q_structure}',

@@ -98,6 +98,8 @@ def build_parser():
                    help='--identify-every: free entries of every R_i (default: full)')
     p.add_argument('--indices-subscribers', type=int_at_least(0), default=0,
                    help=argparse.SUPPRESS)
+    p.add_argument('--diagnostics-subscribers', type=int_at_least(0), default=0,
+                   help=argparse.SUPPRESS)
     p.add_argument('--kill', type=_kill_spec, action='append', default=[],
                    metavar='I@K[:R]',
                    help='fault injection: SIGKILL sensor I when step K starts (the plant holds '
