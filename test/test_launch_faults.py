@@ -150,3 +150,24 @@ def test_finished_waits_for_the_children_that_count(tmp_path, children):
     assert Faults.finished(children)
     stop_all(children, grace_int=1.0, grace_term=1.0)
     assert all(c.poll() is not None for c in children)
+
+
+def test_empty_port_files_that_nobody_holds_are_removed(tmp_path, monkeypatch):
+    """An empty fastrtps_port file without lock files, and old enough, goes; nothing else."""
+    import os
+    import time
+
+    from cmdf_ros.tools.launch import children
+
+    monkeypatch.setattr(children, 'SHM_DIR', str(tmp_path))
+    old = time.time() - 60
+    files = {'fastrtps_port31675': b'', 'fastrtps_port31677': b'', 'fastrtps_port31677_el': b'',
+             'fastrtps_port31679': b'x' * 64, 'fastrtps_port31681': b'',
+             'sem.fastrtps_port31675_mutex': b'', 'fastrtps_0011223344556677': b''}
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+        if name != 'fastrtps_port31681':              # just created: may be on its way
+            os.utime(tmp_path / name, (old, old))
+    children._remove_empty_ports()
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == sorted(set(files) - {'fastrtps_port31675'}), left

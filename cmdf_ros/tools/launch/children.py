@@ -279,6 +279,7 @@ def clean_shm(env):
     removes only files whose owner is gone (it checks their locks). Without it nothing
     happens.
     """
+    _remove_empty_ports()
     script = os.path.join(sys.prefix, 'tools', 'fastdds', 'fastdds.py')
     if os.path.isfile(script):
         argv = [sys.executable, script]
@@ -292,3 +293,35 @@ def clean_shm(env):
                        stderr=subprocess.DEVNULL, timeout=30)
     except (OSError, subprocess.SubprocessError):
         pass
+
+
+SHM_DIR = '/dev/shm'
+
+
+def _remove_empty_ports(min_age=10.0):
+    """
+    Remove empty Fast DDS port files that no process holds (the tool does not see them).
+
+    A process killed while it created its shared-memory port can leave the port file empty
+    and without its lock files. Every later participant given that port (the same domain
+    and participant index) then opens the broken file: here a sensor of domain 97 never
+    discovered the monitor in 60 s, twice, until the empty fastrtps_port31675 was removed.
+    Only files older than `min_age` s, empty and with neither lock file, are removed.
+    """
+    try:
+        names = os.listdir(SHM_DIR)
+    except OSError:
+        return
+    present = set(names)
+    now = time.time()
+    for name in names:
+        if (not name.startswith('fastrtps_port') or name.endswith(('_el', '_sl'))
+                or f'{name}_el' in present or f'{name}_sl' in present):
+            continue
+        path = os.path.join(SHM_DIR, name)
+        try:
+            st = os.stat(path)
+            if st.st_size == 0 and now - st.st_mtime > min_age:
+                os.remove(path)
+        except OSError:
+            pass
