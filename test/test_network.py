@@ -102,8 +102,7 @@ def test_monitor_publishes_the_offline_indices(tmp_path):
             procs.append(netutil.start(echo + [f'{ns}/monitor/steady', '--count', '1'], env))
             procs.append(netutil.start(echo + ['/diagnostics', '--count', '1'], env))
             argv = netutil.launch_argv(name, steps, record, dom, timeout=RUN_TIMEOUT,
-                                       extra=['--namespace', ns, '--indices-subscribers', '1',
-                                              '--diagnostics-subscribers', '1'])
+                                       extra=['--namespace', ns, '--indices-subscribers', '1'])
             procs.append(netutil.start(argv, env))
             rc, out, err = netutil.finish(procs[3], RUN_TIMEOUT + 30)
             assert rc == 0, f'cmdf-launch failed ({rc}):\n{out}\n{err}'

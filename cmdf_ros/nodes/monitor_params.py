@@ -47,4 +47,6 @@ class MonitorParams(common.NodeParams):
            '(lets a test or recorder see step 1).', common.at_least(0))
     diagnostics_subscribers: int = param(
         0, 'Subscribers /diagnostics must have matched before the monitor reports ready (a '
-           'viewer that must see the first statuses).', common.at_least(0))
+           'viewer that must see the statuses of the run; it must stay: one that leaves after '
+           'the first status, published while waiting, leaves the barrier shut).',
+        common.at_least(0))
