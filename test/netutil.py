@@ -92,6 +92,13 @@ def stop(proc, grace=5.0):
             proc.wait()
 
 
+def shm_clean():
+    """Run the Fast DDS wheels' `fastdds shm clean`; return what it printed."""
+    tool = os.path.join(sys.prefix, 'tools', 'fastdds', 'fastdds.py')
+    return subprocess.run([sys.executable, tool, 'shm', 'clean'], capture_output=True,
+                          text=True, timeout=60).stdout
+
+
 def record_arrays(records, N):
     """Return (measurements, x (K, N, n), sigma_f (K, N, n, n)) of a complete record."""
     keys = [str(i) for i in range(1, N + 1)]

@@ -367,6 +367,31 @@ def _pid_of(name, dom):
     return None
 
 
+def _act_on_sensor_3(name, steps, record, extra, tmp_path, after, act):
+    """
+    Run cmdf-launch; once `after` steps are recorded, call act(pid of sensor_3) from outside.
+
+    Return (rc, out, err, the number of steps recorded when `act` began).
+    """
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        proc = netutil.start(netutil.launch_argv(name, steps, record, dom, timeout=TIMEOUT,
+                                                 extra=extra), env)
+        try:
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and (
+                    not record.exists() or len(record.read_text().splitlines()) < after):
+                time.sleep(0.05)
+            pid = _pid_of('sensor_3', dom)
+            assert pid is not None, 'sensor_3 not found'
+            at = len(record.read_text().splitlines())
+            act(pid)
+            rc, out, err = netutil.finish(proc, TIMEOUT + 30)
+        finally:
+            netutil.stop(proc)
+    return rc, out, err, at
+
+
 @pytest.mark.parametrize('restart', [False, True], ids=['gone', 'restarted'])
 def test_a_sensor_killed_from_outside_is_a_fault_not_the_end(tmp_path, restart):
     """
@@ -385,29 +410,16 @@ def test_a_sensor_killed_from_outside_is_a_fault_not_the_end(tmp_path, restart):
     extra = ['--params-file', str(params), '--mode', 'rate', '--rate', '10']
     if restart:
         extra += ['--restart-after', '0.5']
-    with netutil.domain() as dom:
-        env = netutil.ros_env(dom, tmp_path / 'log')
-        proc = netutil.start(netutil.launch_argv(name, steps, record, dom, timeout=TIMEOUT,
-                                                 extra=extra), env)
-        try:
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline and (
-                    not record.exists() or len(record.read_text().splitlines()) < 15):
-                time.sleep(0.05)
-            pid = _pid_of('sensor_3', dom)
-            assert pid is not None, 'sensor_3 not found'
-            os.kill(pid, signal.SIGKILL)
-            killed_at = len(record.read_text().splitlines())
-            rc, out, err = netutil.finish(proc, TIMEOUT + 30)
-        finally:
-            netutil.stop(proc)
+
+    def kill(pid):
+        os.kill(pid, signal.SIGKILL)
+
+    rc, out, err, killed_at = _act_on_sensor_3(name, steps, record, extra, tmp_path, 15, kill)
     assert rc == 0, err
     assert 'sensor 3 (pid' in err and 'died by signal SIGKILL' in err
     # cmdf-launch removed the shared memory its killed child left (children.clean_shm).
-    shm = subprocess.run([sys.executable, os.path.join(sys.prefix, 'tools', 'fastdds',
-                                                       'fastdds.py'), 'shm', 'clean'],
-                         capture_output=True, text=True, timeout=60)
-    assert '0 zombie ports cleaned' in shm.stdout, shm.stdout
+    shm = netutil.shm_clean()
+    assert '0 zombie ports cleaned' in shm, shm
     records = netutil.read_record(record)
     assert [r['k'] for r in records] == list(range(1, steps + 1))
     missing = [r['k'] for r in records if '3' not in r['estimates']]
@@ -432,7 +444,7 @@ def test_a_paused_sensor_skips_its_backlog_and_rejoins(tmp_path):
     Sensor 3 stopped (SIGSTOP) for 4 s at 25 steps/s, then continued: 100 steps behind.
 
     Working through its backlog it would run degraded for ever on a starved machine (its
-    neighbours' messages of those steps are gone); it skips to its newest measurement and
+    neighbours' messages of those steps are gone); it skips to its neighbours' step and
     rejoins from a neighbour's estimate, and the record shows it, exact throughout.
     """
     name, steps, rate = 'cv2d', 400, 25
@@ -442,24 +454,13 @@ def test_a_paused_sensor_skips_its_backlog_and_rejoins(tmp_path):
     params.write_text(PARAMS)
     record = tmp_path / 'rec.jsonl'
     extra = ['--params-file', str(params), '--mode', 'rate', '--rate', str(rate)]
-    with netutil.domain() as dom:
-        env = netutil.ros_env(dom, tmp_path / 'log')
-        proc = netutil.start(netutil.launch_argv(name, steps, record, dom, timeout=TIMEOUT,
-                                                 extra=extra), env)
-        try:
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline and (
-                    not record.exists() or len(record.read_text().splitlines()) < 40):
-                time.sleep(0.05)
-            pid = _pid_of('sensor_3', dom)
-            assert pid is not None, 'sensor_3 not found'
-            os.kill(pid, signal.SIGSTOP)
-            paused_at = len(record.read_text().splitlines())
-            time.sleep(4.0)
-            os.kill(pid, signal.SIGCONT)
-            rc, out, err = netutil.finish(proc, TIMEOUT + 30)
-        finally:
-            netutil.stop(proc)
+
+    def pause(pid):
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(4.0)
+        os.kill(pid, signal.SIGCONT)
+
+    rc, out, err, paused_at = _act_on_sensor_3(name, steps, record, extra, tmp_path, 40, pause)
     assert rc == 0, err
     records = netutil.read_record(record)
     assert [r['k'] for r in records] == list(range(1, steps + 1))
@@ -469,18 +470,13 @@ def test_a_paused_sensor_skips_its_backlog_and_rejoins(tmp_path):
     assert gaps and min(gaps) >= paused_at - 5, (paused_at, gaps[:5])
     first = max(gaps) + 1
     rejoin = merged[first - 1]['estimates']['3']['rejoin']
-    assert rejoin[0] in scenario_neighbours(scenario, 3) and rejoin[1] == first - 1, rejoin
+    assert rejoin[0] in scenario.in_neighbours(3) and rejoin[1] == first - 1, rejoin
     assert has3[-1] == steps
     # Back in full consensus soon after the rejoin, for good.
     for r in records[first + 10:]:
         e = r['estimates']['3']
         assert np.abs(np.array(e['coefficients']) - WL[2]).max() < 1e-12, (r['k'], e)
     _check_indices(records, _offline(scenario, merged))
-
-
-def scenario_neighbours(scenario, i):
-    """Return the ids of sensor i's neighbours."""
-    return [j + 1 for j in range(scenario.N) if j != i - 1 and scenario.W[i - 1, j] > 0]
 
 
 def test_default_deadline_costs_one_floor_not_five_seconds(tmp_path):

@@ -304,11 +304,8 @@ def test_a_run_leaves_no_file_in_the_temp_dir(tmp_path, keep):
     assert report['steps'] == 5
     # Nor in shared memory: what the nodes' Fast DDS left in /dev/shm is removed at the end
     # (tools.launch.children.clean_shm); the tool finds nothing left to clean.
-    shm = subprocess.run([sys.executable, os.path.join(sys.prefix, 'tools', 'fastdds',
-                                                       'fastdds.py'), 'shm', 'clean'],
-                         capture_output=True, text=True, timeout=60)
-    assert ('0 zombie ports cleaned' in shm.stdout
-            and '0 zombie segments cleaned' in shm.stdout), shm.stdout
+    shm = netutil.shm_clean()
+    assert '0 zombie ports cleaned' in shm and '0 zombie segments cleaned' in shm, shm
     left = sorted(p.name for p in tmp.iterdir() if p.name != 'cmdf_ros_domains')
     if not keep:
         assert left == [] and report['logs'] is None, (left, err)
