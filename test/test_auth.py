@@ -94,3 +94,6 @@ def test_key_files(tmp_path):
     with pytest.raises(auth.AuthKeyError, match='cannot read'):
         auth.load_key(str(tmp_path / 'missing'))
     assert auth.new_run_id() != auth.new_run_id()
+    # Not a number to ROS's parameter parser: a string parameter must stay a string.
+    import yaml
+    assert all(isinstance(yaml.safe_load(auth.new_run_id()), str) for _ in range(200))

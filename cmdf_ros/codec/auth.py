@@ -101,5 +101,10 @@ def make_key(path):
 
 
 def new_run_id():
-    """Return a fresh random run id (16 hex digits)."""
-    return secrets.token_hex(8)
+    """
+    Return a fresh random run id: 'run-' and 16 hex digits.
+
+    Never digits alone: `-p run_id:=2232160401918694` is read by ROS as an integer, and the
+    nodes refuse it (it happened in CI, once in some thousand runs).
+    """
+    return 'run-' + secrets.token_hex(8)
