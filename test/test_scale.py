@@ -110,9 +110,11 @@ rclpy.init()
 node = rclpy.create_node('graph_probe')
 want, N = sys.argv[1], int(sys.argv[2])
 end = time.monotonic() + 20
-while time.monotonic() < end and not node.get_subscriptions_info_by_topic(want):
+# Every topic named in argv 1 has a reader (the graph is discovered piece by piece), then 1 s.
+while time.monotonic() < end and not all(node.get_subscriptions_info_by_topic(t)
+                                         for t in want.split(',')):
     rclpy.spin_once(node, timeout_sec=0.1)
-time.sleep(1.0)        # the rest of the graph, discovered meanwhile
+time.sleep(1.0)
 print(json.dumps({i: sorted(e.node_name for e in node.get_subscriptions_info_by_topic(
     f'/s{i}/consensus')) for i in range(1, N + 1)}))
 """
@@ -141,7 +143,8 @@ def test_neighbours_in_one_process_exchange_rounds_without_dds(tmp_path):
                                                   and record.stat().st_size > 0):
                 time.sleep(0.1)
             probe = netutil.finish(netutil.start(
-                [sys.executable, '-c', GRAPH_PROBE, '/s1/consensus', str(N)], env), 60)
+                [sys.executable, '-c', GRAPH_PROBE,
+                 '/s1/consensus,/s3/consensus,/s4/consensus,/s6/consensus', str(N)], env), 60)
             rc, out, err = netutil.finish(launch, 140)
         finally:
             netutil.stop(launch)
