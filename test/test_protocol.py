@@ -147,6 +147,17 @@ def test_auto_deadline_follows_the_slowest_recent_round():
     assert a.value == 2.0                           # the slow rounds are out of the window
 
 
+@pytest.mark.parametrize('window', [1, 2, 7, 50])
+def test_auto_deadline_is_the_maximum_of_its_window(window):
+    """Against the definition: factor x max of the last `window` rounds, clipped."""
+    rng = np.random.default_rng(window)
+    a = consensus.AutoDeadline(0.01, cap=1e9, factor=3.0, window=window)
+    times = rng.exponential(1.0, 500) * (rng.random(500) < 0.9)   # ties at 0 included
+    for k, t in enumerate(times):
+        expect = max(0.01, 3.0 * max(times[max(0, k + 1 - window):k + 1]))
+        assert a.observe(t) == expect
+
+
 def test_driver_with_an_auto_deadline_drops_only_after_it():
     """A driver stretches its deadline with its measured rounds, then drops at it."""
     s = _scenario('example1', 2)

@@ -35,6 +35,8 @@ class Consensus(NamedTuple):
     U: np.ndarray
     V: np.ndarray
     c: np.ndarray = None
+    flat: np.ndarray = None
+    """U, V and c end to end, as on the wire (of which the three are views)."""
 
 
 class ConsensusCodec(_Codec):
@@ -57,6 +59,7 @@ class ConsensusCodec(_Codec):
         self._unpack = struct.Struct(f'<{w.count}d').unpack_from
         self._offset = len(w.prefix)
         self._U, self._V, self._c = (w.slices[lab] for lab in ('U', 'V', 'c'))
+        self._flat = w.span('U', 'c')
 
     def decode(self, msg, expect_sender=None):
         """Decode a message object or its serialized bytes; raise CodecError on any mismatch."""
@@ -79,7 +82,7 @@ class ConsensusCodec(_Codec):
         if not all(map(math.isfinite, values[w.body])):
             raise CodecError('consensus', 'U/V/c', 'contains NaN or Inf', sender)
         return Consensus(step, rnd, sender, data[self._U].reshape(self.n, self.n),
-                         data[self._V], data[self._c])
+                         data[self._V], data[self._c], data[self._flat])
 
     def _unit(self, sender, c):
         if c is not None:
@@ -89,9 +92,16 @@ class ConsensusCodec(_Codec):
     def _parts(self, step, rnd, sender, U, V, c=None):
         return (step, rnd, sender), U, V, self._unit(sender, c)
 
-    def encode_raw(self, step, rnd, sender, U, V, c=None):
-        """Return the serialized message (the hot path: no concatenation, no objects)."""
-        out = self._wire.raw((step, rnd, sender), U, V, self._unit(sender, c))
+    def encode_raw(self, step, rnd, sender, U, V, c=None, flat=None):
+        """
+        Return the serialized message (the hot path: no concatenation, no objects).
+
+        `flat`: U, V and c end to end (core.cmdf.RoundTerms.flat), written in one piece.
+        """
+        if flat is not None:
+            out = self._wire.raw((step, rnd, sender), flat)
+        else:
+            out = self._wire.raw((step, rnd, sender), U, V, self._unit(sender, c))
         if len(out) != self._wire.nbytes:
             raise CodecError('consensus', 'U/V/c', f'expected {self.n}x{self.n}, {self.n} and '
                              f'{self.max_sender} values', sender)

@@ -37,6 +37,24 @@ class RoundTerms(NamedTuple):
     U: np.ndarray
     V: np.ndarray
     c: np.ndarray = None
+    flat: np.ndarray = None
+    """
+    U (row-major), V and c end to end, when the three are views of this one array (the wire
+    layout, and every `SensorFilter` round): a round then mixes one vector per sender, with
+    the same products and sums element by element, instead of three arrays.
+    """
+
+
+def flat_terms(U, V, c):
+    """Return `RoundTerms` whose U, V and c are views of one new flat array (their copy)."""
+    flat = np.concatenate((np.ravel(U), V, c))
+    return split_terms(flat, len(V))
+
+
+def split_terms(flat, n):
+    """Return the `RoundTerms` viewing `flat` (U row-major, V, c) for state size n."""
+    nn = n * n
+    return RoundTerms(flat[:nn].reshape(n, n), flat[nn:nn + n], flat[nn + n:], flat)
 
 
 def local_information(H, R_nominal, y, N):
@@ -119,6 +137,13 @@ class SensorFilter:
                         if row[j] > 0.0 or j == sensor_id - 1}
         self._order = tuple(sorted(self.weights))
         self._unit = np.eye(scenario.N)[sensor_id - 1]
+        # U^(0)_i depends on H_i and R^u_i only: computed once, by the same formula.
+        self._U0 = local_information(self.sensor.H, self.sensor.R_nominal,
+                                     np.zeros(self.sensor.m), scenario.N)[0]
+        self._no_measurement = flat_terms(np.zeros((scenario.n, scenario.n)),
+                                          np.zeros(scenario.n), self._unit)
+        for part in self._no_measurement:
+            part.setflags(write=False)      # one object, handed to every round that needs it
         self.x = np.array(scenario.x0, dtype=float)
         self.P = np.array(scenario.P0, dtype=float)
         self.k = 0
@@ -147,9 +172,11 @@ class SensorFilter:
         self._prior = predict(s.F, s.Q_nominal, self.x, self.P)
         self._last = (y,) + self._prior
         if y is None:
-            return RoundTerms(np.zeros((s.n, s.n)), np.zeros(s.n), self._unit)
-        return RoundTerms(*local_information(self.sensor.H, self.sensor.R_nominal, y, s.N),
-                          self._unit)
+            return self._no_measurement
+        H = self.sensor.H
+        # V as local_information computes it; U^(0)_i is the same every step.
+        V = s.N * (H.T @ np.linalg.solve(self.sensor.R_nominal, y))
+        return flat_terms(self._U0, V, self._unit)
 
     def innovation(self):
         """
@@ -171,13 +198,19 @@ class SensorFilter:
         Return the next round's `RoundTerms` from `received[j]` (self included).
 
         U, V and c are each `weighted_sum`s in ascending sender id; c is None when some
-        sender's c is not known.
+        sender's c is not known. When every sender's terms are `flat`, the three sums are one
+        (the same numbers: each element is the same products added in the same order).
         """
         missing = [j for j in self._order if j not in received]
         if missing:
             raise KeyError(f'mix: no value from sender(s) {missing}')
         w, order = self.weights, self._order
         terms = [received[j] for j in order]
+        if all(getattr(t, 'flat', None) is not None for t in terms):
+            out = split_terms(weighted_sum(w, {j: t.flat for j, t in zip(order, terms)}, order),
+                              self.scenario.n)
+            out.U[...] = sym(out.U)
+            return out
         U = weighted_sum(w, {j: t[0] for j, t in zip(order, terms)}, order)
         V = weighted_sum(w, {j: t[1] for j, t in zip(order, terms)}, order)
         c = None
@@ -185,8 +218,12 @@ class SensorFilter:
             c = weighted_sum(w, {j: t[2] for j, t in zip(order, terms)}, order)
         return RoundTerms(sym(U), V, c)
 
-    def finish(self, U, V, c=None):
-        """Correct with the round-L U, V (c is not needed), store and return (x_{k|k}, P_{k|k})."""
+    def finish(self, U, V, c=None, flat=None):
+        """
+        Correct with the round-L U, V, store and return (x_{k|k}, P_{k|k}).
+
+        c and flat (the rest of a `RoundTerms`, so that ``finish(*terms)`` works) are unused.
+        """
         if self._prior is None:
             raise RuntimeError('finish() called before begin_step()')
         x_prior, P_prior = self._prior

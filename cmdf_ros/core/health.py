@@ -66,3 +66,27 @@ def check_covariance(P, reference_trace=None, name='P'):
             found.append(('unbounded', f'{name}: growing without bound (trace {ratio:.2e} times '
                           'the reference; is the nominal model detectable?)'))
     return Health(not found, tuple(text for _, text in found), tuple(code for code, _ in found))
+
+
+def healthy(P, reference_trace=None):
+    """
+    Return, per matrix of the stack P (K, n, n), whether `check_covariance` finds nothing.
+
+    The same tests with the same bounds, each one numpy call for the whole stack (a monitor
+    checks N matrices a step); `reference_trace` is one number or one per matrix.
+    """
+    P = np.asarray(P, dtype=float)
+    ok = np.isfinite(P).all(axis=(-2, -1))
+    if not ok.any():
+        return ok
+    # Zeros in place of the non-finite ones (already False): eigvalsh must not see NaN.
+    A = np.where(ok[:, None, None], P, 0.0)
+    At = np.swapaxes(A, -1, -2)
+    scale = np.maximum(np.abs(A).max(axis=(-2, -1)), np.finfo(float).tiny)
+    ok &= np.abs(A - At).max(axis=(-2, -1)) / scale <= SYMMETRY_TOL
+    ok &= np.linalg.eigvalsh(0.5 * (A + At)).min(axis=-1) > 0.0
+    if reference_trace is not None:
+        ref = np.broadcast_to(np.asarray(reference_trace, dtype=float), ok.shape)
+        ratio = np.trace(A, axis1=-2, axis2=-1) / np.where(ref > 0, ref, 1.0)
+        ok &= (ref <= 0) | (ratio <= GROWTH_LIMIT)
+    return ok

@@ -286,7 +286,7 @@ class SensorNode(RejoinMixin, common.CmdfNode):
             except codec.CodecError as err:
                 self._malformed(err)
                 return
-            on_round(m.step, m.rnd, m.sender, (m.U, m.V, m.c))
+            on_round(m.step, m.rnd, m.sender, (m.U, m.V, m.c, m.flat))
         return callback
 
     def _send_round(self, step, rnd, terms):

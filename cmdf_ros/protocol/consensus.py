@@ -372,7 +372,7 @@ class ConsensusDriver:
         return True
 
     def _finish(self):
-        U, V, c = self._own
+        U, V, c = self._own.U, self._own.V, self._own.c
         x, P = self.filt.finish(U, V)
         # Unknown coefficients (a neighbour sent no c) are reported as zeros.
         self.coefficients = (np.zeros_like(self._unit) if c is None

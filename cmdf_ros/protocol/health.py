@@ -4,6 +4,7 @@ import numpy as np
 
 from ..codec import health_bits
 from ..core.health import check_covariance
+from ..core.health import healthy
 from ..core.steady import unobservable_modes
 
 
@@ -50,6 +51,25 @@ class CovarianceWatch:
                             'of F is not seen by the fused measurements: Assumption 4 fails)')
             bits |= 8
         return bits, '; '.join(problems)
+
+
+def check_all(watches, P):
+    """
+    Return ``[w.check(P[a]) for a, w in enumerate(watches)]``, the healthy ones at once.
+
+    core.health.healthy tests the whole stack; only a matrix with a problem, or watched for
+    growth (`unseen`), goes through its watch one by one.
+    """
+    fine = healthy(P, [w.reference_trace for w in watches])
+    traces = np.trace(P, axis1=-2, axis2=-1).tolist()
+    out = []
+    for a, w in enumerate(watches):
+        if fine[a] and not w.unseen:
+            w.min_trace = min(w.min_trace, traces[a])
+            out.append((0, ''))
+        else:
+            out.append(w.check(P[a]))
+    return out
 
 
 def covariance_watch(scenario, phi_f, name):

@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from . import record
+from .health import check_all
 from .health import covariance_watch
 from .joins import StepAssembler
 from .reporting import ErrorStats
@@ -262,21 +263,25 @@ class MonitorCore:
         res = self._index_step(self._terms(ests), old)
         new = {key: res[key] for key in self.keys}
         frozen = [a for a in range(self.N) if a + 1 not in ests]
+        skip = set(frozen)
         if frozen:
             new = {key: new[key].copy() for key in self.keys}
             for key in self.keys:
                 new[key][frozen] = old[key][frozen]
+        checked = check_all(self.watches, new['sigma_f'])
+        finite = np.logical_and.reduce([np.isfinite(new[key]).all(axis=(1, 2))
+                                        for key in self.keys])
         for a in range(self.N):
-            if a in frozen:
+            if a in skip:
                 continue
             s = self.sensors[a + 1]
-            _, text = self.watches[a].check(new['sigma_f'][a])
+            _, text = checked[a]
             est = ests.get(a + 1)
             if est is not None and est.health:
                 text = '; '.join(t for t in (text, f'the sensor reports P '
                                              f'{health_text(est.health)}') if t)
             s.health = text
-            if not all(np.isfinite(new[key][a]).all() for key in self.keys):
+            if not finite[a]:
                 # Never NaN in the record: a non-finite index keeps its last value.
                 for key in self.keys:
                     new[key][a] = old[key][a]
