@@ -83,7 +83,7 @@ setup(
         ('share/' + package_name + '/config/dds', sorted(glob('config/dds/*.xml'))),
         ('lib/' + package_name, _ros2_run_wrappers()),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML', 'mcap'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML', 'mcap', 'setproctitle'],
     zip_safe=True,
     maintainer='cmdf_ros maintainers',
     maintainer_email='cmdf-ros@example.invalid',

@@ -22,7 +22,9 @@ Rates are steps per second of the slowest member, from its second step to its la
 step is the start barrier), measured from the sensors' own publish stamps in the record. Each
 repetition runs bare, lockstep, burst, bare, and divides by the mean of the two bare rates.
 `first step` is the time from starting cmdf-launch to the last sensor's estimate of step 1
-(the start: interpreter, imports, discovery, the barrier), from the lockstep run.
+(the start: interpreter, imports, discovery, the barrier), from the lockstep run; each
+repetition also runs lockstep with ``--no-preload`` (every node a new interpreter instead of
+a fork of the launcher's preload server) and prints its first step beside it.
 
 Comparisons within the same run (the VM's speed drifts between runs):
 
@@ -181,15 +183,15 @@ def run_bare(scenario, steps, size, timeout, log_dir):
 
 # Network ------------------------------------------------------------------------------------
 
-def run_network(path, steps, mode, timeout, log_dir, auth=True, checkout=None):
+def run_network(path, steps, mode, timeout, log_dir, auth=True, checkout=None, extra=()):
     """
     Run cmdf-launch; return (steps/s of the slowest sensor, seconds to the first step).
 
     The rate comes from the sensors' publish stamps in the record; the first step is the time
     from starting cmdf-launch to the last sensor's estimate of step 1. `checkout`: run the
-    package of that directory instead of this one.
+    package of that directory instead of this one; `extra`: more cmdf-launch options.
     """
-    tag = ('' if auth else '_noauth') + ('' if checkout is None else '_base')
+    tag = ('' if auth else '_noauth') + ('' if checkout is None else '_base') + ''.join(extra)
     record = os.path.join(log_dir, f'record_{mode}{tag}.jsonl')
     domain, lock = launch.pick_domain()
     try:
@@ -200,6 +202,7 @@ def run_network(path, steps, mode, timeout, log_dir, auth=True, checkout=None):
             argv += ['--mode', 'rate', '--rate', '0']
         if not auth:
             argv.append('--no-auth')
+        argv += list(extra)
         env = netutil.ros_env(domain, log_dir)
         if checkout is not None:
             env['PYTHONPATH'] = checkout + os.pathsep + env['PYTHONPATH']
@@ -287,7 +290,11 @@ def main():
             before = run_bare(scenario, a.steps, size, a.timeout, tmp)
             lockstep, first = run_network(path, a.steps, 'lockstep', a.timeout, tmp, auth)
             burst, _ = run_network(path, a.steps, 'burst', a.timeout, tmp, auth)
+            # The same lockstep run with each node a new interpreter (cmdf-launch's default
+            # forks them from its preload server): what the preload gains at the start.
             extra = {}
+            extra['lockstep_no_preload'], extra['first_s_no_preload'] = run_network(
+                path, a.steps, 'lockstep', a.timeout, tmp, auth, extra=['--no-preload'])
             if a.auth_cost and auth:
                 extra['lockstep_noauth'], _ = run_network(path, a.steps, 'lockstep', a.timeout,
                                                           tmp, False)
@@ -304,7 +311,7 @@ def main():
                    'auth': auth, 'bare': bare, 'bare_runs': [before, after],
                    'lockstep': lockstep, 'burst': burst, 'ratio_lockstep': lockstep / bare,
                    'ratio_burst': burst / bare, 'first_s': first, **extra}
-            for key in ['lockstep_noauth', 'burst_noauth'] + [
+            for key in ['lockstep_noauth', 'burst_noauth', 'lockstep_no_preload'] + [
                     f'{mode}_{name}' for name in baselines for mode in ('lockstep', 'burst')]:
                 if key in row:
                     row['ratio_' + key] = row[key] / bare
@@ -316,7 +323,8 @@ def main():
                 print(f'{label:16s} bare {bare:7.1f} steps/s ({before:.0f}, {after:.0f}) | '
                       f'network lockstep {lockstep:7.1f} ({row["ratio_lockstep"]:.2f}) | '
                       f'burst {burst:7.1f} ({row["ratio_burst"]:.2f}) | first step '
-                      f'{first:.2f} s', flush=True)
+                      f'{first:.2f} s ({row["first_s_no_preload"]:.2f} s --no-preload)',
+                      flush=True)
                 if 'burst_noauth' in row:
                     print(f'{"":16s} without auth: lockstep {row["lockstep_noauth"]:7.1f} '
                           f'({row["ratio_lockstep_noauth"]:.2f}) | burst '

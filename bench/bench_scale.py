@@ -40,26 +40,17 @@ AIMS = {'rss_mb_per_process': 60.0, 'first_s': 2.0, 'steps_per_s_100': 20.0}
 """Issue 14: at most 60 MB per sensor process, N = 100 at 20 steps/s or more (not asserted)."""
 
 
-def _children(pid):
-    """Return the pids whose parent is `pid`."""
-    out = []
-    for entry in os.listdir('/proc'):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f'/proc/{entry}/stat') as f:
-                fields = f.read().rsplit(')', 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(entry))
-    return out
+def _descendants(pid):
+    """Return the pids under `pid`: its children, or forks of its preload server."""
+    return [int(e) for e in os.listdir('/proc') if e.isdigit() and int(e) != pid
+            and netutil.descends_from(e, pid)]
 
 
 def _is_sensor(pid):
+    """Tell whether `pid` runs cmdf_ros.nodes.sensor or .sensor_group (argv or title)."""
     try:
         with open(f'/proc/{pid}/cmdline', 'rb') as f:
-            return b'cmdf_ros.nodes.sensor' in f.read()
+            return b'-m cmdf_ros.nodes.sensor' in f.read().replace(b'\0', b' ')
     except OSError:
         return False
 
@@ -75,7 +66,26 @@ def _rss_kb(pid):
     return 0
 
 
-def run_one(N, K, L, steps, tmp, timeout, checkout=None):
+def _pss_kb(pid):
+    """
+    Return the proportional set size of a process in kB (0 when it is gone).
+
+    RSS counts every page a process maps, those it shares with others too: the libraries,
+    and with the preload every page of the server that no fork has written. PSS divides each
+    shared page among its sharers, so that the PSS of all processes adds up to the memory
+    they take together.
+    """
+    try:
+        with open(f'/proc/{pid}/smaps_rollup') as f:
+            for line in f:
+                if line.startswith('Pss:'):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def run_one(N, K, L, steps, tmp, timeout, checkout=None, extra=()):
     """Run one configuration (of this checkout, or of `checkout`); return a result row."""
     path = scale_scenario(os.path.join(tmp, f'ring{N}.yaml'), N, L, steps)
     record = os.path.join(tmp, f'rec{N}.jsonl')
@@ -87,18 +97,20 @@ def run_one(N, K, L, steps, tmp, timeout, checkout=None):
         argv = [sys.executable, '-m', 'cmdf_ros.tools.launch', path, '--steps', str(steps),
                 '--record', record, '--json', '--domain-id', str(domain), '--timeout',
                 str(timeout), '--params-file', params, '--sensors-per-process', str(K)]
+        argv += list(extra)
         env = netutil.ros_env(domain, os.path.join(tmp, f'log{N}'))
         if checkout is not None:
             env['PYTHONPATH'] = checkout + os.pathsep + env['PYTHONPATH']
         began, began_wall = time.monotonic(), time.time()
         proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, cwd=checkout)
-        peak, procs = 0, 0
+        peak, pss, procs = 0, 0, 0
         while proc.poll() is None:
-            sensors = [p for p in _children(proc.pid) if _is_sensor(p)]
+            sensors = [p for p in _descendants(proc.pid) if _is_sensor(p)]
             total = sum(_rss_kb(p) for p in sensors)
             if total > peak:
                 peak, procs = total, len(sensors)
+                pss = sum(_pss_kb(p) for p in sensors)
             time.sleep(0.2)
         out, err = proc.communicate()
         seconds = time.monotonic() - began
@@ -112,9 +124,11 @@ def run_one(N, K, L, steps, tmp, timeout, checkout=None):
         first_row = json.loads(f.readline())
     first = max(e['stamp'] for e in first_row['estimates'].values()) - began_wall
     return {'N': N, 'per_process': K, 'processes': procs, 'L': L, 'steps': steps,
-            'code': 'this' if checkout is None else os.path.basename(checkout),
+            'code': ('this' if checkout is None else os.path.basename(checkout))
+            + ''.join(' ' + x for x in extra),
             'steps_per_s': result['steps_per_s'], 'rss_mb_per_sensor': peak / 1024 / N,
             'rss_mb_per_process': peak / 1024 / max(procs, 1), 'rss_mb_total': peak / 1024,
+            'pss_mb_per_process': pss / 1024 / max(procs, 1),
             'first_s': first, 'wall_s': seconds}
 
 
@@ -176,6 +190,9 @@ def print_aims(rows):
             v, aim = r['rss_mb_per_process'], AIMS['rss_mb_per_process']
             print(f'  N={r["N"]:3d}: RSS per sensor process {v:6.1f} MB (aim <= {aim:g}): '
                   f'{"met" if v <= aim else "NOT met"}')
+            v = r['pss_mb_per_process']
+            print(f'  N={r["N"]:3d}: PSS per sensor process {v:6.1f} MB (aim <= {aim:g}): '
+                  f'{"met" if v <= aim else "NOT met"} (shared pages divided among sharers)')
         if r['N'] == 100:
             v, aim = r['steps_per_s'], AIMS['steps_per_s_100']
             print(f'  N=100: {v:6.1f} steps/s (aim >= {aim:g}): '
@@ -194,6 +211,8 @@ def main():
                     help='also run every configuration from the checkout in DIR (repeatable)')
     ap.add_argument('--breakdown', action='store_true',
                     help='print what one sensor process\'s memory is made of')
+    ap.add_argument('--no-preload', action='store_true',
+                    help='also run every configuration with cmdf-launch --no-preload')
     ap.add_argument('--json', action='store_true')
     a = ap.parse_args()
     tmp = tempfile.mkdtemp(prefix='cmdf_bench_scale_')
@@ -209,26 +228,29 @@ def main():
     for N, K, steps in ((5, 1, 100), (20, 1, 50), (100, a.per_process, 30)):
         if a.only and N not in a.only:
             continue
-        for checkout in codes:
-            rows.append(run_one(N, K, a.L, steps, tmp, a.timeout, checkout))
+        runs = [(c, ()) for c in codes] + ([(None, ('--no-preload',))] if a.no_preload else [])
+        for checkout, extra in runs:
+            rows.append(run_one(N, K, a.L, steps, tmp, a.timeout, checkout, extra))
             if not a.json:
                 r = rows[-1]
                 print(f'N={N:3d} K={K:2d} ({r["processes"]:3d} sensor processes) L={a.L} '
                       f'[{r["code"]}]: {r["steps_per_s"]:7.1f} steps/s, RSS '
                       f'{r["rss_mb_per_sensor"]:6.1f} MB per sensor, '
                       f'{r["rss_mb_per_process"]:6.1f} per process ({r["rss_mb_total"]:.0f} MB '
-                      f'in all), first step {r["first_s"]:.2f} s, {r["wall_s"]:.1f} s wall',
+                      f'in all; PSS {r["pss_mb_per_process"]:.1f} per process), first step '
+                      f'{r["first_s"]:.2f} s, {r["wall_s"]:.1f} s wall',
                       flush=True)
     if a.json:
         print(json.dumps(rows))
     else:
         print('\n| N | sensors per process | code | processes | steps/s | RSS per sensor (MB) '
-              '| RSS per process (MB) | first step (s) |')
-        print('| --- | --- | --- | --- | --- | --- | --- | --- |')
+              '| RSS per process (MB) | PSS per process (MB) | first step (s) |')
+        print('| --- | --- | --- | --- | --- | --- | --- | --- | --- |')
         for r in rows:
             print(f'| {r["N"]} | {r["per_process"]} | {r["code"]} | {r["processes"]} | '
                   f'{r["steps_per_s"]:.1f} | {r["rss_mb_per_sensor"]:.1f} | '
-                  f'{r["rss_mb_per_process"]:.1f} | {r["first_s"]:.2f} |')
+                  f'{r["rss_mb_per_process"]:.1f} | {r["pss_mb_per_process"]:.1f} | '
+                  f'{r["first_s"]:.2f} |')
         print_aims(rows)
     return 0
 

@@ -71,29 +71,6 @@ MB = 1024.0
 
 # Processes ------------------------------------------------------------------------------------
 
-def _proc_stat(pid):
-    """Return (parent pid, state letter) of a process, or None when it is gone."""
-    try:
-        with open(f'/proc/{pid}/stat') as f:
-            fields = f.read().rsplit(')', 1)[1].split()
-    except (OSError, IndexError):
-        return None
-    return int(fields[1]), fields[0]
-
-
-def _role(pid):
-    """Return the node name of a process (its `__node:=` argument), or None."""
-    try:
-        with open(f'/proc/{pid}/cmdline', 'rb') as f:
-            argv = f.read().split(b'\0')
-    except OSError:
-        return None
-    for arg in argv:
-        if arg.startswith(b'__node:='):
-            return arg[len(b'__node:='):].decode()
-    return None
-
-
 def _cpu_s(pid):
     """Return the CPU seconds (user + system) a process has used, or None when it is gone."""
     try:
@@ -128,10 +105,11 @@ def run_processes(launcher):
     for entry in os.listdir('/proc'):
         if not entry.isdigit():
             continue
-        stat = _proc_stat(entry)
-        if stat is None or stat[0] != launcher or stat[1] == 'Z':
+        stat = netutil.parent_and_state(entry)
+        # Its children, or forks of its preload server (netutil.node_name reads their title).
+        if stat is None or stat[1] == 'Z' or not netutil.descends_from(entry, launcher):
             continue
-        role = _role(entry)
+        role = netutil.node_name(entry)
         if role is not None:
             out[int(entry)] = role
     return out

@@ -92,6 +92,69 @@ def stop(proc, grace=5.0):
             proc.wait()
 
 
+def node_name(pid):
+    """
+    Return the node name (the `__node:=` argument) of process `pid`, or None.
+
+    Found in its argv, or in its title: a child that cmdf-launch forks from its preload
+    server names itself by its command line (words then separated by spaces, not NULs).
+    """
+    try:
+        with open(f'/proc/{pid}/cmdline', 'rb') as f:
+            words = f.read().replace(b'\0', b' ').split()
+    except OSError:
+        return None
+    for word in words:
+        if word.startswith(b'__node:='):
+            return word[len(b'__node:='):].decode()
+    return None
+
+
+def parent_and_state(pid):
+    """Return (parent pid, state letter) of a process, or None when it is gone."""
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return int(fields[1]), fields[0]
+
+
+def descends_from(pid, root):
+    """Tell whether process `pid` is `root` or one of its descendants (forks included)."""
+    pid = int(pid)
+    for _ in range(16):
+        if pid == root:
+            return True
+        stat = parent_and_state(pid)
+        if stat is None or stat[0] <= 1:
+            return False
+        pid = stat[0]
+    return False
+
+
+def node_pid(name, root):
+    """Return the pid of the live process of node `name` started under process `root`."""
+    for pid in filter(str.isdigit, os.listdir('/proc')):
+        if node_name(pid) == name and descends_from(pid, root):
+            stat = parent_and_state(pid)
+            if stat is not None and stat[1] != 'Z':
+                return int(pid)
+    return None
+
+
+def descendants(root):
+    """Return the pids of the live processes under `root` (children, forks, their children)."""
+    return {int(pid) for pid in filter(str.isdigit, os.listdir('/proc'))
+            if int(pid) != root and descends_from(pid, root) and alive(pid)}
+
+
+def alive(pid):
+    """Tell whether process `pid` runs (exists and is not a zombie)."""
+    stat = parent_and_state(pid)
+    return stat is not None and stat[1] != 'Z'
+
+
 def shm_clean():
     """Run the Fast DDS wheels' `fastdds shm clean`; return what it printed."""
     tool = os.path.join(sys.prefix, 'tools', 'fastdds', 'fastdds.py')

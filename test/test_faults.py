@@ -351,22 +351,6 @@ def test_undetectable_model_is_reported_not_nan(tmp_path):
     assert all(row['status'].startswith('ERROR') for row in table['sensors']), table
 
 
-def _pid_of(name, dom):
-    """Return the pid of this run's process whose node is `name` (by its argv and domain)."""
-    for pid in filter(str.isdigit, os.listdir('/proc')):
-        try:
-            with open(f'/proc/{pid}/cmdline', 'rb') as f:
-                argv = f.read().split(b'\0')
-            with open(f'/proc/{pid}/environ', 'rb') as f:
-                environ = f.read().split(b'\0')
-        except OSError:
-            continue
-        if (f'__node:={name}'.encode() in argv
-                and f'ROS_DOMAIN_ID={dom}'.encode() in environ):
-            return int(pid)
-    return None
-
-
 def _act_on_sensor_3(name, steps, record, extra, tmp_path, after, act):
     """
     Run cmdf-launch; once `after` steps are recorded, call act(pid of sensor_3) from outside.
@@ -382,7 +366,7 @@ def _act_on_sensor_3(name, steps, record, extra, tmp_path, after, act):
             while time.monotonic() < deadline and (
                     not record.exists() or len(record.read_text().splitlines()) < after):
                 time.sleep(0.05)
-            pid = _pid_of('sensor_3', dom)
+            pid = netutil.node_pid('sensor_3', proc.pid)
             assert pid is not None, 'sensor_3 not found'
             at = len(record.read_text().splitlines())
             act(pid)

@@ -52,10 +52,13 @@ def _check_run(rc, out, err, record, name, L, seed, steps):
     return records
 
 
-@pytest.mark.parametrize('L', [1, 3, 5])
-def test_two_networks_at_once_equal_the_core_runner(tmp_path, L):
+@pytest.mark.parametrize('L, preload', [(1, True), (3, False), (5, True)],
+                         ids=['L1', 'L3-no-preload', 'L5'])
+def test_two_networks_at_once_equal_the_core_runner(tmp_path, L, preload):
     """
     case5 and cv2d run at the same time, each in its own domain, with the same topic names.
+
+    The nodes are forks of the launcher's preload server, or (--no-preload) new interpreters.
 
     At every step every sensor's x_hat and Sigma^f equal core.cmdf.run_network on the recorded
     measurements to 1e-9 relative, and no protocol counter moved: the other network's traffic
@@ -68,7 +71,8 @@ def test_two_networks_at_once_equal_the_core_runner(tmp_path, L):
             for (name, seed), dom in zip(runs.items(), (dom_a, dom_b)):
                 record = tmp_path / f'{name}.jsonl'
                 argv = netutil.launch_argv(name, STEPS, record, dom, seed=seed, L=L,
-                                           timeout=RUN_TIMEOUT)
+                                           timeout=RUN_TIMEOUT,
+                                           extra=[] if preload else ['--no-preload'])
                 env = netutil.ros_env(dom, tmp_path / f'log_{name}')
                 procs[name] = (netutil.start(argv, env), record)
             results = {name: netutil.finish(p, RUN_TIMEOUT + 30) + (record,)
@@ -408,6 +412,7 @@ def test_ctrl_c_stops_every_child(tmp_path):
         proc = netutil.start(argv, netutil.ros_env(dom, tmp_path / 'log'))
         try:
             _wait_for_lines(str(record), 5, 60)
+            under = netutil.descendants(proc.pid)
             proc.send_signal(signal.SIGINT)
             rc, out, err = netutil.finish(proc, 30)
         finally:
@@ -417,3 +422,38 @@ def test_ctrl_c_stops_every_child(tmp_path):
     assert '"sensors"' in out
     left = subprocess.run(['pgrep', '-f', str(record)], capture_output=True, text=True)
     assert left.stdout.strip() == '', f'children left: {left.stdout}'
+    # Nor the preload server and its helpers.
+    deadline = time.monotonic() + 10
+    while any(map(netutil.alive, under)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [pid for pid in under if netutil.alive(pid)]
+
+
+def test_every_node_dies_with_a_killed_launcher(tmp_path):
+    """
+    SIGKILL to cmdf-launch: no node, and no process of its preload server, outlives it.
+
+    The nodes are forks of the server; each dies with the server, which ends with the
+    launcher (preload._release_server). Without that a fork held the server up, and the
+    nodes of a killed launcher ran on for ever.
+    """
+    record = tmp_path / 'rec.jsonl'
+    with netutil.domain() as dom:
+        argv = netutil.launch_argv('example1', 0, record, dom, timeout=120,
+                                   extra=['--mode', 'rate', '--rate', '20'])
+        proc = netutil.start(argv, netutil.ros_env(dom, tmp_path / 'log'))
+        try:
+            _wait_for_lines(str(record), 5, 60)
+            under = netutil.descendants(proc.pid)
+            nodes = sorted(filter(None, map(netutil.node_name, under)))
+            assert nodes == ['monitor', 'plant', 'sensor_1', 'sensor_2', 'sensor_3'], nodes
+            assert all(netutil.parent_and_state(pid)[0] != proc.pid for pid in under
+                       if netutil.node_name(pid)), 'not forks of the preload server'
+            proc.kill()
+            proc.wait(10)
+            deadline = time.monotonic() + 10
+            while any(map(netutil.alive, under)) and time.monotonic() < deadline:
+                time.sleep(0.1)
+        finally:
+            netutil.stop(proc)
+    assert not [pid for pid in under if netutil.alive(pid)], under

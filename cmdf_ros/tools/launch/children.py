@@ -214,8 +214,13 @@ class Child:
     run does not wait for either (it is stopped with the others when the run is done).
     """
 
-    def __init__(self, name, argv, env, run_dir, nice=0, restarted=False):
-        """Start the process (with `nice` added to its scheduling niceness)."""
+    def __init__(self, name, argv, env, run_dir, nice=0, restarted=False, preload=None):
+        """
+        Start the process (with `nice` added to its scheduling niceness).
+
+        With `preload` (a preload.Preloader) it is a fork of the preloaded server, not an
+        exec of `argv`; it behaves the same.
+        """
         self.name = name
         self.argv = argv
         self.killed = False
@@ -223,6 +228,9 @@ class Child:
         self.err_path = os.path.join(run_dir, f'{name}.stderr')
         self.out_path = os.path.join(run_dir, f'{name}.stdout')
         with open(self.out_path, 'wb') as out, open(self.err_path, 'wb') as err:
+            if preload is not None:
+                self.proc = preload.start(argv, env, self.out_path, self.err_path, nice)
+                return
             self.proc = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=out,
                                          stderr=err,
                                          preexec_fn=functools.partial(_child_setup, nice))

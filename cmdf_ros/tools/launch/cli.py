@@ -121,6 +121,11 @@ def build_parser():
     p.add_argument('--sensors-per-process', type=int_at_least(1), default=1, metavar='K',
                    help='run K sensor nodes in each sensor process (the sensor_group '
                         'executable; default 1: one process per sensor)')
+    p.add_argument('--preload', action=argparse.BooleanOptionalAction, default=True,
+                   help='start the nodes as forks of one process that has imported numpy, '
+                        'rclpy and the nodes\' modules (default; each still has its own DDS '
+                        'participant, and its command line as its process title); '
+                        '--no-preload starts each as a new interpreter')
     return p
 
 

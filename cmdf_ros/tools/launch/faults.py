@@ -45,6 +45,7 @@ class Faults:
         self._restarts = []          # (due time, sensor id, argv)
         self._plant = None
         self._pos = 0
+        self.preload = None          # a preload.Preloader: restarts are forks of it too
 
     def argv(self, name, argv):
         """Return the argv of child `name` (the plant gets the hold steps, sensors kill_at)."""
@@ -143,7 +144,8 @@ class Faults:
             self._restarts.remove(item)
             _, sensor, argv = item
             runs = sum(1 for e in self.events.get(sensor, ()) if e == 'restarted') + 1
-            child = Child(f'sensor_{sensor}.restart{runs}', argv, env, run_dir, restarted=True)
+            child = Child(f'sensor_{sensor}.restart{runs}', argv, env, run_dir, restarted=True,
+                          preload=self.preload)
             children.append(child)
             self.events.setdefault(sensor, []).append('restarted')
             self.report(f'restarted sensor {sensor} (pid {child.proc.pid})')

@@ -93,6 +93,13 @@ def run(args, checked, stream=None):
         err.flush()
 
     faults = Faults(args.kill, args.restart_after, run_dir, report_fault)
+    preload = None
+    if getattr(args, 'preload', False):
+        from .preload import Preloader, PreloadError
+        try:
+            preload = faults.preload = Preloader()
+        except PreloadError as exc:
+            err.write(f'{PROG}: note: {exc}; each node starts as a new interpreter\n')
     auth = None
     if not getattr(args, 'no_auth', False):
         # A fresh key and run id per run: nothing from another run (or another user of the
@@ -108,7 +115,8 @@ def run(args, checked, stream=None):
             # The recorder is off the critical path as well (KEEP_ALL queues hold its input).
             nice = (MONITOR_NICE if name in ('monitor', 'recorder') and scenario.timing is None
                     else 0)
-            children.append(Child(name, faults.argv(name, argv), env, run_dir, nice))
+            children.append(Child(name, faults.argv(name, argv), env, run_dir, nice,
+                                  preload=preload))
         faults.attach(children)
         while True:
             time.sleep(0.1)

@@ -1,0 +1,144 @@
+"""
+Children forked from one process that has imported what they need (cmdf-launch --preload).
+
+Every node process imports the same things before it can start its participant: the
+interpreter, numpy, rclpy and the message packages, and this package; about 0.4 CPU s each,
+so that on 2 cores the imports of a 12-process run take most of the time to its first step.
+With --preload the standard library's fork server (multiprocessing, 'forkserver' context)
+imports them once, and every child is a fork of that server: its imports are done, and the
+pages they fill are shared until written. The server never initialises rclpy (no DDS
+participant, no DDS thread), so each fork creates its own participant as a fresh process
+does; OpenBLAS is given one thread, so that no BLAS thread is forked either.
+
+A forked child behaves as an exec'd one for the launcher (`ForkedProcess` has the methods of
+subprocess.Popen that `children.Child` uses) and for a user: its process title is its
+command line (setproctitle), so ``pgrep -f __node:=sensor_3`` and ``kill -9`` from another
+terminal find it; its stdout and stderr are files of the run folder; it has its own process
+group and dies with the server, which dies with the launcher. Its parent is the server,
+which collects its exit status for the launcher.
+"""
+
+import importlib
+import multiprocessing
+import os
+import signal
+import sys
+
+PRELOAD = ('numpy', 'rclpy', 'rclpy.node', 'rclpy.experimental', 'std_msgs.msg',
+           'diagnostic_msgs.msg', 'cmdf_ros.nodes.plant', 'cmdf_ros.nodes.sensor',
+           'cmdf_ros.nodes.sensor_group', 'cmdf_ros.nodes.monitor', 'cmdf_ros.tools.launch',
+           __name__, 'cmdf_ros.tools.launch.warm')
+"""
+What the server imports: the nodes' modules (with everything they import); the launcher's
+package, which multiprocessing runs as the fork's main module when cmdf-launch is a console
+script (its ``__main__`` guard keeps it from running); this one (whose `_child_main` each fork
+runs) and, last, `warm` (what every node does first).
+"""
+
+_SERVER_ENV = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1'}
+"""Set for the server (when not set): no BLAS threads exist in it when it forks."""
+
+
+class PreloadError(RuntimeError):
+    """The fork server cannot be used (it names why)."""
+
+
+def _child_main(module, args, title, env, out_path, err_path, nice):
+    """Run in the forked child: become the process `title` of `env`, then run `module`."""
+    from .children import _child_setup
+    _release_server()
+    _child_setup(nice)
+    for fd, path in ((1, out_path), (2, err_path)):
+        target = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        os.dup2(target, fd)
+        os.close(target)
+    # As under PYTHONUNBUFFERED, which the exec'd children get: every line reaches the file.
+    sys.stdout = open(1, 'w', buffering=1, closefd=False)
+    sys.stderr = open(2, 'w', buffering=1, closefd=False)
+    # The title first: setproctitle finds the argv memory it rewrites from the C environ
+    # array, which changing the environment moves.
+    import setproctitle
+    setproctitle.setproctitle(title)
+    os.environ.clear()
+    os.environ.update(env)
+    mod = importlib.import_module(module)
+    sys.argv = [getattr(mod, '__file__', module)] + list(args)
+    raise SystemExit(mod.main())
+
+
+def _release_server():
+    """
+    Close this fork's copy of the fork server's keep-alive pipe.
+
+    The server runs until every holder of that pipe's write end is gone, and multiprocessing
+    hands one to each fork: a fork left running would keep the server alive after the
+    launcher died, and with it itself (it dies with its parent, the server, by
+    PR_SET_PDEATHSIG). Without its copy the server ends with the launcher, and the forks
+    with the server, as exec'd children end with the launcher.
+    """
+    from multiprocessing import forkserver
+    server = getattr(forkserver, '_forkserver', None)
+    fd = getattr(server, '_forkserver_alive_fd', None)
+    if fd is not None:
+        os.close(fd)
+        server._forkserver_alive_fd = None
+
+
+class ForkedProcess:
+    """A child forked by the server: the part of subprocess.Popen's interface used here."""
+
+    def __init__(self, process):
+        """Wrap a started multiprocessing.Process."""
+        self._process = process
+        self.pid = process.pid
+        self.returncode = None
+
+    def poll(self):
+        """Return the exit status (negative: the signal), or None while it runs."""
+        if self.returncode is None:
+            self.returncode = self._process.exitcode
+        return self.returncode
+
+    def send_signal(self, signum):
+        """Send `signum` to the child."""
+        os.kill(self.pid, signum)
+
+    def kill(self):
+        """SIGKILL the child."""
+        self.send_signal(signal.SIGKILL)
+
+    def wait(self, timeout=None):
+        """Wait for the child to exit; return its status (None if `timeout` passed first)."""
+        self._process.join(timeout)
+        return self.poll()
+
+
+class Preloader:
+    """Start children as forks of one fork server that has imported `PRELOAD`."""
+
+    def __init__(self, modules=PRELOAD):
+        """Prepare the server (it starts with the first child)."""
+        try:
+            import setproctitle  # noqa: F401 - checked here, used in the children
+        except ImportError as exc:
+            raise PreloadError(f'--preload needs the setproctitle package ({exc})') from None
+        self._context = multiprocessing.get_context('forkserver')
+        self._context.set_forkserver_preload(list(modules))
+
+    def start(self, argv, env, out_path, err_path, nice=0):
+        """
+        Start `argv` (``[python, '-m', module, *args]``) as a fork; return a ForkedProcess.
+
+        The child gets the environment `env`, stdout and stderr appended to the two paths,
+        and `nice`, as children.Child gives an exec'd one.
+        """
+        if len(argv) < 3 or argv[1] != '-m':
+            raise PreloadError(f'--preload runs python -m MODULE children only, not {argv}')
+        for key, value in _SERVER_ENV.items():
+            os.environ.setdefault(key, value)     # read when the server starts (the first)
+        title = ' '.join(argv)
+        process = self._context.Process(
+            target=_child_main, name=title[:64], daemon=True,
+            args=(argv[2], argv[3:], title, dict(env), out_path, err_path, nice))
+        process.start()
+        return ForkedProcess(process)
