@@ -261,19 +261,14 @@ class MonitorCore:
         """Return the indices of this step; a sensor absent or not finite keeps its last."""
         old = self.state
         res = self._index_step(self._terms(ests), old)
-        new = {key: res[key] for key in self.keys}
         frozen = [a for a in range(self.N) if a + 1 not in ests]
-        skip = set(frozen)
-        if frozen:
-            new = {key: new[key].copy() for key in self.keys}
-            for key in self.keys:
-                new[key][frozen] = old[key][frozen]
+        new = {key: res[key].copy() if frozen else res[key] for key in self.keys}
+        for key in self.keys if frozen else ():
+            new[key][frozen] = old[key][frozen]
         checked = check_all(self.watches, new['sigma_f'])
         finite = np.logical_and.reduce([np.isfinite(new[key]).all(axis=(1, 2))
                                         for key in self.keys])
-        for a in range(self.N):
-            if a in skip:
-                continue
+        for a in (a for a in range(self.N) if a + 1 in ests):
             s = self.sensors[a + 1]
             _, text = checked[a]
             est = ests.get(a + 1)

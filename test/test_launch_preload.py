@@ -1,0 +1,63 @@
+"""cmdf-launch's preload server (tools/launch/preload.py), without DDS: forks and their state."""
+
+import os
+import sys
+import time
+
+from cmdf_ros.tools.launch import preload
+import pytest
+
+
+def test_without_setproctitle_the_preload_says_what_is_missing(monkeypatch):
+    """No setproctitle: PreloadError naming it (the runner then execs every node)."""
+    monkeypatch.setitem(sys.modules, 'setproctitle', None)
+    with pytest.raises(preload.PreloadError, match='setproctitle'):
+        preload.Preloader()
+
+
+def test_only_python_dash_m_children_can_be_forked():
+    """A command that is not `python -m MODULE ...` is refused by name, not run."""
+    with pytest.raises(preload.PreloadError, match='python -m MODULE'):
+        preload.Preloader(modules=()).start(['/bin/true'], dict(os.environ), os.devnull,
+                                            os.devnull)
+
+
+def test_a_fork_has_its_title_environment_files_status_and_group(tmp_path):
+    """
+    A fork has its command line as title, the environment given and its own process group.
+
+    Its stdout and stderr are in the files given; its status is what its main returned, or
+    minus the signal that killed it.
+    """
+    mod = tmp_path / 'probe_main.py'
+    mod.write_text(
+        'import os, sys, time\n'
+        'def main():\n'
+        '    print("argv", sys.argv[1:], os.environ.get("PROBE"), flush=True)\n'
+        '    print("pgid", os.getpgid(0) == os.getpid(), file=sys.stderr)\n'
+        '    time.sleep(float(sys.argv[1]))\n'
+        '    return 7\n')
+    sys.path.insert(0, str(tmp_path))
+    try:
+        server = preload.Preloader(modules=('probe_main',))
+        env = dict(os.environ, PROBE='here')
+        out, err = tmp_path / 'out', tmp_path / 'err'
+        quick = server.start([sys.executable, '-m', 'probe_main', '0.5', '__node:=probe_1'],
+                             env, str(out), str(err))
+        slow = server.start([sys.executable, '-m', 'probe_main', '60'], env, os.devnull,
+                            os.devnull)
+        want = f'{sys.executable} -m probe_main 0.5 __node:=probe_1'.encode()
+        deadline, title = time.monotonic() + 20, b''
+        while title != want and time.monotonic() < deadline:
+            # The fork imports this package's launcher first (not preloaded here).
+            with open(f'/proc/{quick.pid}/cmdline', 'rb') as f:
+                title = f.read().rstrip(b'\0')
+            time.sleep(0.02)
+        assert title == want
+        assert quick.wait(30) == 7
+        assert out.read_text() == "argv ['0.5', '__node:=probe_1'] here\n"
+        assert err.read_text() == 'pgid True\n'
+        slow.kill()
+        assert slow.wait(30) == -9
+    finally:
+        sys.path.remove(str(tmp_path))
