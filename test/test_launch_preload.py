@@ -8,6 +8,14 @@ from cmdf_ros.tools.launch import preload
 import pytest
 
 
+@pytest.fixture(autouse=True)
+def own_server():
+    """Stop the fork server after each test: it is one per process, with its first preload."""
+    yield
+    from multiprocessing import forkserver
+    forkserver._forkserver._stop()       # the method CPython's own tests stop it with
+
+
 def test_without_setproctitle_the_preload_says_what_is_missing(monkeypatch):
     """No setproctitle: PreloadError naming it (the runner then execs every node)."""
     monkeypatch.setitem(sys.modules, 'setproctitle', None)
@@ -61,3 +69,34 @@ def test_a_fork_has_its_title_environment_files_status_and_group(tmp_path):
         assert slow.wait(30) == -9
     finally:
         sys.path.remove(str(tmp_path))
+
+
+def test_the_server_forks_with_one_thread_and_no_ros_library(tmp_path):
+    """
+    The real preload: a fork finds numpy and this package loaded, rclpy not, and its parent.
+
+    Its parent (the server) has one thread and has loaded no ROS or DDS library: a fork
+    copies no thread, so no mutex a missing thread holds (a server with rclpy loaded had
+    LTTng-UST's two threads, and a fork hung in Node()).
+    """
+    mod = tmp_path / 'probe_server.py'
+    mod.write_text(
+        'import os, sys\n'
+        'def main():\n'
+        '    parent = os.getppid()\n'
+        '    maps = open(f"/proc/{parent}/maps").read()\n'
+        '    print(len(os.listdir(f"/proc/{parent}/task")),\n'
+        '          [lib for lib in ("librcl", "fastrtps", "lttng", "librmw") if lib in maps],\n'
+        '          "numpy" in sys.modules, "cmdf_ros.protocol.consensus" in sys.modules,\n'
+        '          "rclpy" in sys.modules)\n'
+        '    return 0\n')
+    sys.path.insert(0, str(tmp_path))
+    try:
+        server = preload.Preloader(modules=preload.PRELOAD + ('probe_server',))
+        out = tmp_path / 'out'
+        child = server.start([sys.executable, '-m', 'probe_server'], dict(os.environ),
+                             str(out), os.devnull)
+        assert child.wait(60) == 0
+    finally:
+        sys.path.remove(str(tmp_path))
+    assert out.read_text() == '1 [] True True False\n'

@@ -5,10 +5,11 @@ Every node process imports the same things before it can start its participant: 
 interpreter, numpy, rclpy and the message packages, and this package; about 0.4 CPU s each,
 so that on 2 cores the imports of a 12-process run take most of the time to its first step.
 With --preload the standard library's fork server (multiprocessing, 'forkserver' context)
-imports them once, and every child is a fork of that server: its imports are done, and the
-pages they fill are shared until written. The server never initialises rclpy (no DDS
-participant, no DDS thread), so each fork creates its own participant as a fresh process
-does; OpenBLAS is given one thread, so that no BLAS thread is forked either.
+imports all of it but rclpy and the ROS C libraries once (`PRELOAD`), and every child is a
+fork of that server: those imports are done, and the pages they fill are shared until
+written. The server holds one thread and no ROS library; each fork loads rclpy and creates
+its own participant as a fresh process does (OpenBLAS is given one thread, so that no BLAS
+thread is forked either).
 
 A forked child behaves as an exec'd one for the launcher (`ForkedProcess` has the methods of
 subprocess.Popen that `children.Child` uses) and for a user: its process title is its
@@ -24,15 +25,26 @@ import os
 import signal
 import sys
 
-PRELOAD = ('numpy', 'rclpy', 'rclpy.node', 'rclpy.experimental', 'std_msgs.msg',
-           'diagnostic_msgs.msg', 'cmdf_ros.nodes.plant', 'cmdf_ros.nodes.sensor',
-           'cmdf_ros.nodes.sensor_group', 'cmdf_ros.nodes.monitor', 'cmdf_ros.tools.launch',
+PRELOAD = ('numpy', 'scipy.special', 'yaml', 'std_msgs.msg', 'diagnostic_msgs.msg',
+           'cmdf_ros.codec', 'cmdf_ros.codec.auth', 'cmdf_ros.codec.inputs',
+           'cmdf_ros.core.cmdf', 'cmdf_ros.core.indices', 'cmdf_ros.core.scenario',
+           'cmdf_ros.core.simulate', 'cmdf_ros.core.steady', 'cmdf_ros.protocol.consensus',
+           'cmdf_ros.protocol.datacheck', 'cmdf_ros.protocol.joins',
+           'cmdf_ros.protocol.localbus', 'cmdf_ros.protocol.monitoring',
+           'cmdf_ros.protocol.startup', 'cmdf_ros.protocol.timing', 'cmdf_ros.tools.launch',
            __name__, 'cmdf_ros.tools.launch.warm')
 """
-What the server imports: the nodes' modules (with everything they import); the launcher's
-package, which multiprocessing runs as the fork's main module when cmdf-launch is a console
-script (its ``__main__`` guard keeps it from running); this one (whose `_child_main` each fork
-runs) and, last, `warm` (what every node does first).
+What the server imports: everything the nodes import except rclpy and the ROS C libraries
+(numpy, scipy.special, PyYAML, the message classes, this package's core, codec and protocol);
+the launcher's package, which multiprocessing runs as the fork's main module when
+cmdf-launch is a console script (its ``__main__`` guard keeps it from running); this module
+(whose `_child_main` each fork runs) and, last, `warm`.
+
+Not rclpy: loading the ROS libraries starts threads (rcl's LTTng-UST tracer starts two), and
+a fork copies a locked mutex of a thread it does not copy. Seen: a fork of a server that had
+imported rclpy hung in rclpy's Node() about once in twenty, and with LTTng-UST's fork hooks
+still once in a few hundred under load. Each fork imports rclpy itself (about 0.1 CPU s);
+a test checks that the server has one thread and no ROS library.
 """
 
 _SERVER_ENV = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1'}
