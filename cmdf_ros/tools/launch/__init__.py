@@ -4,7 +4,7 @@ cmdf-launch: run a whole CMDF network (plant, N sensors, monitor) as separate OS
     cmdf-launch SCENARIO [--steps K] [--seed S] [--L L] [--record FILE] [--bag DIR]
                 [--replay BAG] [--plot FILE.png] [--json] [--domain-id D] [--timeout T]
                 [--mode lockstep|rate] [--rate HZ] [--namespace NS] [--params-file FILE]
-                [--keep-logs]
+                [--keep-logs] [--no-preload]
 
 The scenario is validated before anything starts. The children run in their own ROS domain (a
 free random one unless --domain-id is given), with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
@@ -22,9 +22,13 @@ the children also get SIGTERM if the launcher itself dies. Exit status: 0 succes
 failed or the run timed out (which child, and the tail of its stderr, on stderr), 2 a usage
 error or an invalid scenario (one line), 130 interrupted.
 
+The nodes are forks of a preload server that has imported what they need but rclpy
+(`preload`; --no-preload starts each as a new interpreter).
+
 Modules: `cli` (options, validation, main, the report), `runner` (one run: `run`),
-`children` (the processes, their environment and domain), `faults` (--kill and
---restart-after) and `report` (the per-sensor rows); the progress line is
+`children` (the processes, their environment and domain), `preload` (the fork server and
+its forks; `warm`, imported by the server only), `faults` (--kill and --restart-after) and
+`report` (the per-sensor rows); the progress line is
 cmdf_ros.tools.progress, the figure cmdf_ros.tools.plots.plot_record, the record
 cmdf_ros.protocol.record.
 """
