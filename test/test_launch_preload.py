@@ -88,7 +88,7 @@ def test_the_server_forks_with_one_thread_and_no_ros_library(tmp_path):
         '    print(len(os.listdir(f"/proc/{parent}/task")),\n'
         '          [lib for lib in ("librcl", "fastrtps", "lttng", "librmw") if lib in maps],\n'
         '          "numpy" in sys.modules, "cmdf_ros.protocol.consensus" in sys.modules,\n'
-        '          "rclpy" in sys.modules)\n'
+        '          "rclpy" in sys.modules, "scipy" in sys.modules)\n'
         '    return 0\n')
     sys.path.insert(0, str(tmp_path))
     try:
@@ -99,4 +99,5 @@ def test_the_server_forks_with_one_thread_and_no_ros_library(tmp_path):
         assert child.wait(60) == 0
     finally:
         sys.path.remove(str(tmp_path))
-    assert out.read_text() == '1 [] True True False\n'
+    # Nor scipy, which only the monitor imports: every fork would map it.
+    assert out.read_text() == '1 [] True True False False\n'

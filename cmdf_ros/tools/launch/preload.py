@@ -25,17 +25,18 @@ import os
 import signal
 import sys
 
-PRELOAD = ('numpy', 'scipy.special', 'yaml', 'std_msgs.msg', 'diagnostic_msgs.msg',
+PRELOAD = ('numpy', 'yaml', 'std_msgs.msg', 'diagnostic_msgs.msg',
            'cmdf_ros.codec', 'cmdf_ros.codec.auth', 'cmdf_ros.codec.inputs',
            'cmdf_ros.core.cmdf', 'cmdf_ros.core.indices', 'cmdf_ros.core.scenario',
            'cmdf_ros.core.simulate', 'cmdf_ros.core.steady', 'cmdf_ros.protocol.consensus',
-           'cmdf_ros.protocol.datacheck', 'cmdf_ros.protocol.joins',
+           'cmdf_ros.protocol.joins',
            'cmdf_ros.protocol.localbus', 'cmdf_ros.protocol.monitoring',
            'cmdf_ros.protocol.startup', 'cmdf_ros.protocol.timing', 'cmdf_ros.tools.launch',
            __name__, 'cmdf_ros.tools.launch.warm')
 """
 What the server imports: everything the nodes import except rclpy and the ROS C libraries
-(numpy, scipy.special, PyYAML, the message classes, this package's core, codec and protocol);
+(numpy, PyYAML, the message classes, this package's core, codec and protocol; not
+scipy.special, which only the monitor needs: in the server, every fork would map it);
 the launcher's package, which multiprocessing runs as the fork's main module when
 cmdf-launch is a console script (its ``__main__`` guard keeps it from running); this module
 (whose `_child_main` each fork runs) and, last, `warm`.
