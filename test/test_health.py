@@ -100,3 +100,9 @@ def test_check_all_is_each_watch_checking_its_own():
         assert check_all(together, stack) == [w.check(P) for w, P in zip(alone, stack)]
     assert [w.min_trace for w in together] == [w.min_trace for w in alone]
     assert check_all(together, stack)[1][0] & 8            # the growth the unseen mode gives
+    # A sensor that did not report (its P carried over) is not checked: its watch is untouched.
+    before = [w.min_trace for w in together]
+    small = stack * 0.01            # a smaller trace: a checked watch lowers its minimum
+    got = check_all(together, small, skip=[1])
+    assert got[1] == (0, '') and together[1].min_trace == before[1]
+    assert together[0].min_trace == float(np.trace(small[0])) < before[0]

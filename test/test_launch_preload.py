@@ -1,6 +1,7 @@
 """cmdf-launch's preload server (tools/launch/preload.py), without DDS: forks and their state."""
 
 import os
+import signal
 import sys
 import time
 
@@ -101,3 +102,35 @@ def test_the_server_forks_with_one_thread_and_no_ros_library(tmp_path):
         sys.path.remove(str(tmp_path))
     # Nor scipy, which only the monitor imports: every fork would map it.
     assert out.read_text() == '1 [] True True False False\n'
+
+
+def test_the_server_outlives_a_group_signal_and_leaves_the_launcher_as_it_was(tmp_path):
+    """
+    SIGTERM to the server (as a signal to the launcher's group): it and its forks run on.
+
+    A fork takes SIGTERM as usual; the launcher's environment and handlers are unchanged.
+    """
+    mod = tmp_path / 'probe_wait.py'
+    mod.write_text('import time\ndef main():\n    time.sleep(60)\n    return 0\n')
+    sys.path.insert(0, str(tmp_path))
+    env_before = {k: os.environ.get(k) for k in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS')}
+    handler = signal.getsignal(signal.SIGTERM)
+    try:
+        server = preload.Preloader(modules=('probe_wait',))
+        child = server.start([sys.executable, '-m', 'probe_wait'], dict(os.environ),
+                             os.devnull, os.devnull)
+        assert {k: os.environ.get(k) for k in env_before} == env_before
+        assert signal.getsignal(signal.SIGTERM) is handler
+        parent = None
+        deadline = time.monotonic() + 20
+        while parent in (None, os.getpid()) and time.monotonic() < deadline:
+            with open(f'/proc/{child.pid}/stat') as f:
+                parent = int(f.read().rsplit(')', 1)[1].split()[1])
+        os.kill(parent, signal.SIGTERM)
+        time.sleep(0.5)
+        assert child.poll() is None
+        os.kill(parent, 0)                       # the server is still there
+        child.send_signal(signal.SIGTERM)
+        assert child.wait(30) == -signal.SIGTERM
+    finally:
+        sys.path.remove(str(tmp_path))

@@ -447,8 +447,8 @@ def test_every_node_dies_with_a_killed_launcher(tmp_path):
             under = netutil.descendants(proc.pid)
             nodes = sorted(filter(None, map(netutil.node_name, under)))
             assert nodes == ['monitor', 'plant', 'sensor_1', 'sensor_2', 'sensor_3'], nodes
-            assert all(netutil.parent_and_state(pid)[0] != proc.pid for pid in under
-                       if netutil.node_name(pid)), 'not forks of the preload server'
+            parents = {netutil.parent_and_state(pid) for pid in under if netutil.node_name(pid)}
+            assert all(p is None or p[0] != proc.pid for p in parents), 'not forks'
             proc.kill()
             proc.wait(10)
             deadline = time.monotonic() + 10

@@ -41,7 +41,8 @@ class RoundTerms(NamedTuple):
     """
     U (row-major), V and c end to end, when the three are views of this one array (the wire
     layout, and every `SensorFilter` round): a round then mixes one vector per sender, with
-    the same products and sums element by element, instead of three arrays.
+    the same products and sums element by element, instead of three arrays. Build such terms
+    with `flat_terms` or `split_terms`; terms with another U, V or c must have flat None.
     """
 
 

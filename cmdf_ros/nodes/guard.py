@@ -59,6 +59,7 @@ class NetworkGuard:
         self._forged_topics = {}
         self._aborting = None
         self._sensors_seen = set()
+        self._barrier_open = None
         self._topics = {}                # publisher: its resolved topic name (`signed`)
         # (topic, by_name): topics that must have one publisher at the start; by_name counts
         # node names, not endpoints (a killed sensor's endpoints linger in the graph for
@@ -157,17 +158,19 @@ class NetworkGuard:
             self.stop(1)
 
     exclusive_settle = 0.0
-    """Seconds of discovery before the two-publisher check (another node may be found late)."""
+    """Seconds the barrier stays open before the two-publisher check (discovery may lag)."""
 
     def duplicates_settled(self, now):
         """
-        Tell whether `exclusive_settle` s have passed since this node began to wait.
+        Tell whether `exclusive_settle` s have passed since the barrier first opened.
 
-        Counted from the start of the wait, not from the barrier's opening: the discovery
-        that finds a second publisher runs from the start, and the plant's barrier opens
-        only after every sensor is ready, which it then no longer delays (0.5 s at N = 10).
+        From the opening, not from the start: that this node found every reader it waits for
+        does not mean it has found another node's writer (a missed announcement costs about
+        a second), so the check gets its own time after the barrier.
         """
-        return now - self._wait.began >= self.exclusive_settle
+        if self._barrier_open is None:
+            self._barrier_open = now
+        return now - self._barrier_open >= self.exclusive_settle
 
     def refuse_duplicates(self):
         """At the start: refuse to run (status 1) if an exclusive topic has two publishers."""

@@ -53,18 +53,22 @@ class CovarianceWatch:
         return bits, '; '.join(problems)
 
 
-def check_all(watches, P):
+def check_all(watches, P, skip=()):
     """
     Return ``[w.check(P[a]) for a, w in enumerate(watches)]``, the healthy ones at once.
 
     core.health.healthy tests the whole stack; only a matrix with a problem, or watched for
-    growth (`unseen`), goes through its watch one by one.
+    growth (`unseen`), goes through its watch one by one. The watches of `skip` (indices:
+    sensors that did not report, whose P is carried over) are not checked: (0, '').
     """
     fine = healthy(P, [w.reference_trace for w in watches])
     traces = np.trace(P, axis1=-2, axis2=-1).tolist()
+    skip = set(skip)
     out = []
     for a, w in enumerate(watches):
-        if fine[a] and not w.unseen:
+        if a in skip:
+            out.append((0, ''))
+        elif fine[a] and not w.unseen:
             w.min_trace = min(w.min_trace, traces[a])
             out.append((0, ''))
         else:

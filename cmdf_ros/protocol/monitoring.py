@@ -265,7 +265,7 @@ class MonitorCore:
         new = {key: res[key].copy() if frozen else res[key] for key in self.keys}
         for key in self.keys if frozen else ():
             new[key][frozen] = old[key][frozen]
-        checked = check_all(self.watches, new['sigma_f'])
+        checked = check_all(self.watches, new['sigma_f'], skip=frozen)
         finite = np.logical_and.reduce([np.isfinite(new[key]).all(axis=(1, 2))
                                         for key in self.keys])
         for a in (a for a in range(self.N) if a + 1 in ests):

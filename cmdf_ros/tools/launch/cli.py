@@ -122,10 +122,11 @@ def build_parser():
                    help='run K sensor nodes in each sensor process (the sensor_group '
                         'executable; default 1: one process per sensor)')
     p.add_argument('--preload', action=argparse.BooleanOptionalAction, default=True,
-                   help='start the nodes as forks of one process that has imported numpy, '
-                        'rclpy and the nodes\' modules (default; each still has its own DDS '
-                        'participant, and its command line as its process title); '
-                        '--no-preload starts each as a new interpreter')
+                   help='start the nodes as forks of one process that has imported what '
+                        'they need but rclpy (numpy, the message classes, this package; '
+                        'default; each loads rclpy and has its own DDS participant, and its '
+                        'command line as its process title); --no-preload starts each as a '
+                        'new interpreter')
     return p
 
 

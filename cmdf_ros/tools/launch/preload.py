@@ -11,6 +11,10 @@ written. The server holds one thread and no ROS library; each fork loads rclpy a
 its own participant as a fresh process does (OpenBLAS is given one thread, so that no BLAS
 thread is forked either).
 
+A program that runs cmdf-launch in its own process (cli.main, runner.run) needs the usual
+``if __name__ == '__main__':`` guard: multiprocessing runs the main module of the program in
+each fork (cmdf-launch's own entry points have it).
+
 A forked child behaves as an exec'd one for the launcher (`ForkedProcess` has the methods of
 subprocess.Popen that `children.Child` uses) and for a user: its process title is its
 command line (setproctitle), so ``pgrep -f __node:=sensor_3`` and ``kill -9`` from another
@@ -19,6 +23,7 @@ group and dies with the server, which dies with the launcher. Its parent is the 
 which collects its exit status for the launcher.
 """
 
+import contextlib
 import importlib
 import multiprocessing
 import os
@@ -51,6 +56,15 @@ a test checks that the server has one thread and no ROS library.
 _SERVER_ENV = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1'}
 """Set for the server (when not set): no BLAS threads exist in it when it forks."""
 
+_SERVER_IGNORES = (signal.SIGTERM, signal.SIGHUP)
+"""
+Ignored by the server (it inherits them ignored, and a fork sets them back to default).
+
+The server is in the launcher's process group: a SIGTERM or SIGHUP to the group (timeout(1),
+a closed terminal) would end it, and every fork at once with it, before the launcher could
+stop the nodes in order (SIGINT first) and read how each ended.
+"""
+
 
 class PreloadError(RuntimeError):
     """The fork server cannot be used (it names why)."""
@@ -60,6 +74,8 @@ def _child_main(module, args, title, env, out_path, err_path, nice):
     """Run in the forked child: become the process `title` of `env`, then run `module`."""
     from .children import _child_setup
     _release_server()
+    for signum in _SERVER_IGNORES:
+        signal.signal(signum, signal.SIG_DFL)
     _child_setup(nice)
     for fd, path in ((1, out_path), (2, err_path)):
         target = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
@@ -147,11 +163,34 @@ class Preloader:
         """
         if len(argv) < 3 or argv[1] != '-m':
             raise PreloadError(f'--preload runs python -m MODULE children only, not {argv}')
-        for key, value in _SERVER_ENV.items():
-            os.environ.setdefault(key, value)     # read when the server starts (the first)
         title = ' '.join(argv)
         process = self._context.Process(
             target=_child_main, name=title[:64], daemon=True,
             args=(argv[2], argv[3:], title, dict(env), out_path, err_path, nice))
-        process.start()
+        with _server_start():
+            process.start()
         return ForkedProcess(process)
+
+
+@contextlib.contextmanager
+def _server_start():
+    """
+    While a child starts (the first starts the server): the server's environment, signals.
+
+    What the server inherits from this process then: `_SERVER_ENV` where unset and
+    `_SERVER_IGNORES` ignored; this process gets both back as they were.
+    """
+    env = {key: os.environ.get(key) for key in _SERVER_ENV}
+    handlers = {signum: signal.signal(signum, signal.SIG_IGN) for signum in _SERVER_IGNORES}
+    for key, value in _SERVER_ENV.items():
+        os.environ.setdefault(key, value)
+    try:
+        yield
+    finally:
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
+        for key, value in env.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
