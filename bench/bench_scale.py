@@ -56,14 +56,7 @@ def _is_sensor(pid):
 
 
 def _rss_kb(pid):
-    try:
-        with open(f'/proc/{pid}/status') as f:
-            for line in f:
-                if line.startswith('VmRSS:'):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
+    return netutil.status_kb(pid, 'VmRSS:') or 0
 
 
 def _pss_kb(pid):
@@ -75,14 +68,7 @@ def _pss_kb(pid):
     shared page among its sharers, so that the PSS of all processes adds up to the memory
     they take together.
     """
-    try:
-        with open(f'/proc/{pid}/smaps_rollup') as f:
-            for line in f:
-                if line.startswith('Pss:'):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
+    return netutil.status_kb(pid, 'Pss:', 'smaps_rollup') or 0
 
 
 def run_one(N, K, L, steps, tmp, timeout, checkout=None, extra=()):

@@ -73,24 +73,15 @@ MB = 1024.0
 
 def _cpu_s(pid):
     """Return the CPU seconds (user + system) a process has used, or None when it is gone."""
-    try:
-        with open(f'/proc/{pid}/stat') as f:
-            fields = f.read().rsplit(')', 1)[1].split()
-    except (OSError, IndexError):
+    fields = netutil.stat_fields(pid)
+    if fields is None:
         return None
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def _rss_kb(pid):
     """Return VmRSS of a process in kB, or None when it is gone."""
-    try:
-        with open(f'/proc/{pid}/status') as f:
-            for line in f:
-                if line.startswith('VmRSS:'):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return None
+    return netutil.status_kb(pid, 'VmRSS:')
 
 
 def _loadavg():

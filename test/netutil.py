@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 from cmdf_ros.core.cmdf import run_network
 from cmdf_ros.protocol.record import read_record  # noqa: F401 - the tests' reader of records
@@ -110,14 +111,31 @@ def node_name(pid):
     return None
 
 
-def parent_and_state(pid):
-    """Return (parent pid, state letter) of a process, or None when it is gone."""
+def stat_fields(pid):
+    """Return the fields of /proc/<pid>/stat after the command name, or None when it is gone."""
     try:
         with open(f'/proc/{pid}/stat') as f:
-            fields = f.read().rsplit(')', 1)[1].split()
+            return f.read().rsplit(')', 1)[1].split()
     except (OSError, IndexError):
         return None
-    return int(fields[1]), fields[0]
+
+
+def status_kb(pid, key, name='status'):
+    """Return the kB value of line `key` (e.g. 'VmRSS:') of /proc/<pid>/<name>, or None."""
+    try:
+        with open(f'/proc/{pid}/{name}') as f:
+            for line in f:
+                if line.startswith(key):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+def parent_and_state(pid):
+    """Return (parent pid, state letter) of a process, or None when it is gone."""
+    fields = stat_fields(pid)
+    return None if fields is None else (int(fields[1]), fields[0])
 
 
 def descends_from(pid, root):
@@ -153,6 +171,14 @@ def alive(pid):
     """Tell whether process `pid` runs (exists and is not a zombie)."""
     stat = parent_and_state(pid)
     return stat is not None and stat[1] != 'Z'
+
+
+def wait_gone(pids, timeout):
+    """Wait up to `timeout` s for the processes `pids` to end; return those still running."""
+    deadline = time.monotonic() + timeout
+    while any(map(alive, pids)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return [pid for pid in pids if alive(pid)]
 
 
 def shm_clean():

@@ -423,10 +423,7 @@ def test_ctrl_c_stops_every_child(tmp_path):
     left = subprocess.run(['pgrep', '-f', str(record)], capture_output=True, text=True)
     assert left.stdout.strip() == '', f'children left: {left.stdout}'
     # Nor the preload server and its helpers.
-    deadline = time.monotonic() + 10
-    while any(map(netutil.alive, under)) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not [pid for pid in under if netutil.alive(pid)]
+    assert not netutil.wait_gone(under, 10)
 
 
 def test_every_node_dies_with_a_killed_launcher(tmp_path):
@@ -451,9 +448,7 @@ def test_every_node_dies_with_a_killed_launcher(tmp_path):
             assert all(p is None or p[0] != proc.pid for p in parents), 'not forks'
             proc.kill()
             proc.wait(10)
-            deadline = time.monotonic() + 10
-            while any(map(netutil.alive, under)) and time.monotonic() < deadline:
-                time.sleep(0.1)
+            left = netutil.wait_gone(under, 10)
         finally:
             netutil.stop(proc)
-    assert not [pid for pid in under if netutil.alive(pid)], under
+    assert not left, under
