@@ -11,20 +11,35 @@ a ring (a scenario generated in a temporary file). For each:
 - bare: N processes, one per graph node, each publishing std_msgs/Float64MultiArray
   [step, round, payload...] (the size of a consensus message) and starting round r + 1 only
   when every graph neighbour's (step, r) message is in; no arithmetic, no plant, no monitor.
-  This is the limit of a per-round barrier over DDS here (after /work/shared/bench/rclpy_ring.py,
-  generalised from the ring to any graph; carried here, not imported).
+  This is the limit of a per-round barrier over DDS here (bench/barrier.py, after
+  /work/shared/bench/rclpy_ring.py, generalised from the ring to any graph).
 - network lockstep: cmdf-launch (plant, N sensors, monitor with a record), the plant
   publishing step k + 1 after every estimate of step k: one more hop per step than bare.
 - network burst: the plant publishes every step at once (--mode rate --rate 0), so the sensors
   run back to back like the bare members do.
+- floor lockstep and floor burst: the bare members plus every other DDS sample of the
+  network's step (a plant process publishing the measurements and the truth, an estimate per
+  member and step read by a monitor process, and by the plant in lockstep), at the network's
+  message sizes, with nothing computed (bench/barrier.py). No network of a plant, N sensor
+  processes and a monitor can be faster here, so "network / floor" is what its own work
+  (arithmetic, codecs, authentication, the monitor's indices and record) costs, and an aim
+  above the floor's ratio cannot be met on this machine.
 
 Rates are steps per second of the slowest member, from its second step to its last (the first
 step is the start barrier), measured from the sensors' own publish stamps in the record. Each
-repetition runs bare, lockstep, burst, bare, and divides by the mean of the two bare rates.
-`first step` is the time from starting cmdf-launch to the last sensor's estimate of step 1
-(the start: interpreter, imports, discovery, the barrier), from the lockstep run; each
+repetition runs bare, the networks, the floors, bare, and divides by the mean of the two bare
+rates. `first step` is the time from starting cmdf-launch to the last sensor's estimate of
+step 1 (the start: interpreter, imports, discovery, the barrier), from the lockstep run (for
+the floor: from starting its processes to the last member's end of its first step); each
 repetition also runs lockstep with ``--no-preload`` (every node a new interpreter instead of
 a fork of the launcher's preload server) and prints its first step beside it.
+
+`CPU per step` is the CPU time (every thread) of each kind of process per step, summed over
+the processes of that kind: for the network, from /proc every 50 ms over the middle half of
+its steps (a process that ended before that window, such as the plant in burst, is not
+shown); for bare and the floor, as each process measured itself from its second step to its
+last. The network runs CPU-bound on a 2-core machine, so its rate is about 2 cores divided by
+this sum.
 
 Comparisons within the same run (the VM's speed drifts between runs):
 
@@ -57,8 +72,11 @@ REPO = os.path.dirname(HERE)
 sys.path.insert(0, REPO)
 sys.path.insert(0, os.path.join(REPO, 'test'))
 
+import barrier  # noqa: E402
+from cmdf_ros import codec  # noqa: E402
 from cmdf_ros.core.scenario import load_scenario  # noqa: E402
 from cmdf_ros.tools import launch  # noqa: E402
+from cmdf_ros.tools.launch.children import clean_shm  # noqa: E402
 import netutil  # noqa: E402
 
 CASE5 = os.path.join(REPO, 'config', 'scenarios', 'case5.yaml')
@@ -79,106 +97,6 @@ def ring_scenario(path, N):
     with open(path, 'w') as f:
         yaml.safe_dump(data, f)
     return path
-
-
-# Bare barrier -------------------------------------------------------------------------------
-
-def member(idx, neighbours, steps, rounds, size, timeout):
-    """One bare member: publish (step, round), wait for every neighbour's, repeat."""
-    import rclpy
-    from rclpy.experimental import EventsExecutor
-    from rclpy.node import Node
-    from rclpy.qos import HistoryPolicy
-    from rclpy.qos import QoSProfile
-    from rclpy.qos import ReliabilityPolicy
-    from std_msgs.msg import Float64MultiArray
-
-    t0 = time.monotonic()
-    rclpy.init()
-    node = Node(f'bare{idx}', start_parameter_services=False)
-    qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
-                     reliability=ReliabilityPolicy.RELIABLE)
-    pub = node.create_publisher(Float64MultiArray, f'bare/n{idx}', qos)
-    seen = {j: set() for j in neighbours}
-
-    def make_cb(src):
-        def cb(msg):
-            seen[src].add((int(msg.data[0]), int(msg.data[1])))
-        return cb
-
-    subs = [node.create_subscription(Float64MultiArray, f'bare/n{j}', make_cb(j), qos)
-            for j in neighbours]
-    ex = EventsExecutor()
-    ex.add_node(node)
-    deadline = t0 + timeout
-    while not (pub.get_subscription_count() >= len(neighbours)
-               and all(s.get_publisher_count() >= 1 for s in subs)):
-        ex.spin_once(timeout_sec=0.02)
-        if time.monotonic() > deadline:
-            print(json.dumps({'idx': idx, 'error': 'match timeout'}), flush=True)
-            return 1
-    msg = Float64MultiArray()
-    msg.data = [0.0] * max(size, 2)
-    t_start = None
-    for step in range(steps):
-        for rnd in range(rounds):
-            msg.data[0] = float(step)
-            msg.data[1] = float(rnd)
-            pub.publish(msg)
-            key = (step, rnd)
-            last = time.monotonic()
-            while not all(key in s for s in seen.values()):
-                ex.spin_once(timeout_sec=0.05)
-                now = time.monotonic()
-                if now - last > 0.5:  # as the reference does: re-send, duplicates are harmless
-                    pub.publish(msg)
-                    last = now
-                if now > deadline:
-                    print(json.dumps({'idx': idx, 'error': 'round timeout', 'step': step}),
-                          flush=True)
-                    return 1
-            for s in seen.values():
-                s.discard(key)
-        if step == 0:
-            t_start = time.monotonic()
-    elapsed = time.monotonic() - t_start
-    hold = time.monotonic() + 1.0   # keep serving neighbours that finish their last round
-    while time.monotonic() < hold:
-        ex.spin_once(timeout_sec=0.05)
-    print(json.dumps({'idx': idx, 'steps_per_s': (steps - 1) / elapsed}), flush=True)
-    # The result is out; a teardown that hangs (seen once at 100 % CPU) must not stall the run.
-    os._exit(0)
-
-
-def run_bare(scenario, steps, size, timeout, log_dir):
-    """Run the bare barrier on the scenario's graph; return steps/s of the slowest member."""
-    domain, lock = launch.pick_domain()
-    try:
-        env = netutil.ros_env(domain, log_dir)
-        procs = []
-        for i in range(1, scenario.N + 1):
-            nbrs = ','.join(str(j) for j in scenario.in_neighbours(i))
-            procs.append(subprocess.Popen(
-                [sys.executable, os.path.abspath(__file__), '--member', str(i),
-                 '--neighbours', nbrs, '--steps', str(steps), '--size', str(size),
-                 '--timeout', str(timeout)], env=env, stdout=subprocess.PIPE, text=True))
-        rows = []
-        try:
-            for p in procs:
-                out, _ = p.communicate(timeout=timeout + 30)
-                rows += [json.loads(line) for line in out.splitlines() if line.startswith('{')]
-        finally:
-            for p in procs:
-                if p.poll() is None:
-                    p.kill()
-                    p.wait()
-    finally:
-        if lock is not None:
-            lock.close()
-    errors = [r for r in rows if 'error' in r]
-    if errors or len(rows) != scenario.N:
-        raise RuntimeError(f'bare run failed: {errors or rows}')
-    return min(r['steps_per_s'] for r in rows)
 
 
 # Network ------------------------------------------------------------------------------------
@@ -207,13 +125,18 @@ def run_network(path, steps, mode, timeout, log_dir, auth=True, checkout=None, e
         if checkout is not None:
             env['PYTHONPATH'] = checkout + os.pathsep + env['PYTHONPATH']
         began = time.time()
-        res = subprocess.run(argv, env=env, capture_output=True, text=True,
-                             timeout=timeout + 60, cwd=checkout)
+        with open(os.path.join(log_dir, 'launch.out'), 'w+') as out, \
+                open(os.path.join(log_dir, 'launch.err'), 'w+') as err:
+            proc = subprocess.Popen(argv, env=env, stdout=out, stderr=err, text=True,
+                                    cwd=checkout)
+            snaps = wait_sampling(proc, timeout + 60)
+            err.seek(0)
+            stderr = err.read()
     finally:
         if lock is not None:
             lock.close()
-    if res.returncode != 0:
-        raise RuntimeError(f'cmdf-launch failed ({res.returncode}):\n{res.stderr}')
+    if proc.returncode != 0:
+        raise RuntimeError(f'cmdf-launch failed ({proc.returncode}):\n{stderr}')
     with open(record) as f:
         records = [json.loads(line) for line in f if line.strip()]
     ids = sorted(records[0]['estimates'], key=int)
@@ -223,7 +146,170 @@ def run_network(path, steps, mode, timeout, log_dir, auth=True, checkout=None, e
         tk = records[-1]['estimates'][key]['stamp']
         rates.append((len(records) - 1) / (tk - t1))
     first = max(records[0]['estimates'][key]['stamp'] for key in ids) - began
-    return min(rates), first
+    return min(rates), first, cpu_per_step(snaps, records)
+
+
+def _cpu_by_pid(pids):
+    """Return {pid: (role, CPU seconds)} of the processes `pids` that still exist."""
+    tick = os.sysconf('SC_CLK_TCK')
+    out = {}
+    for pid in pids:
+        fields = netutil.stat_fields(pid)
+        if fields is not None:
+            name = netutil.node_name(pid) or 'launcher'
+            out[pid] = (name.split('_')[0], (int(fields[11]) + int(fields[12])) / tick)
+    return out
+
+
+def wait_sampling(proc, timeout, period=0.05):
+    """Wait for cmdf-launch; return [(time, {pid: (role, CPU s)})] taken every `period` s."""
+    end, snaps, pids, scanned = time.monotonic() + timeout, [], set(), 0.0
+    while proc.poll() is None and time.monotonic() < end:
+        if time.monotonic() - scanned > 0.5:    # forks and restarts: look again now and then
+            pids, scanned = netutil.descendants(proc.pid) | {proc.pid}, time.monotonic()
+        snaps.append((time.time(), _cpu_by_pid(pids)))
+        time.sleep(period)
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    return snaps
+
+
+def cpu_per_step(snaps, records):
+    """
+    Return {role: CPU ms per step} over the middle half of the steps of a network run.
+
+    The CPU (all threads, from /proc) of cmdf-launch's processes by role (sensor, monitor,
+    plant; launcher counts the launcher and its preload server) between the snapshots nearest
+    to the moments the last sensor published its estimate of step K / 4 and of step 3 K / 4,
+    divided by the steps the sensors made between those snapshots.
+    """
+    if len(records) < 8 or len(snaps) < 2:
+        return {}
+
+    def when(k):
+        return max(e['stamp'] for e in records[k]['estimates'].values())
+    ka, kb = len(records) // 4, 3 * len(records) // 4
+    ta, tb = when(ka), when(kb)
+    (sa, a), (sb, b) = (min(snaps, key=lambda s: abs(s[0] - t)) for t in (ta, tb))
+    if sb <= sa:
+        return {}
+    steps = (kb - ka) / (tb - ta) * (sb - sa)
+    cpu = {}
+    for pid in a.keys() & b.keys():
+        role = b[pid][0]
+        cpu[role] = cpu.get(role, 0.0) + 1000 * (b[pid][1] - a[pid][1]) / steps
+    return cpu
+
+
+def run_barrier(scenario, steps, sizes, timeout, log_dir, io=''):
+    """Run bench/barrier.py (bare, or the floor with io 'lockstep' or 'burst') in a free domain."""
+    domain, lock = launch.pick_domain()
+    env = netutil.ros_env(domain, log_dir)
+    try:
+        return barrier.run(scenario, steps, sizes['consensus'], timeout, env, io,
+                           sizes['measurement'], sizes['estimate'])
+    finally:
+        # Its processes end by os._exit: their shared memory stays (cmdf-launch cleans its own).
+        clean_shm(env)
+        if lock is not None:
+            lock.close()
+
+
+def message_sizes(scenario):
+    """Return the float count of each message of the network (authenticated), by topic."""
+    m = max(s.m for s in scenario.sensors)
+    return {'consensus': codec.ConsensusCodec(scenario.n, scenario.N, tagged=True)._wire.count,
+            'measurement': codec.MeasurementCodec(m, 1, tagged=True)._wire.count,
+            'estimate': codec.EstimateCodec(scenario.n, scenario.N, m,
+                                            tagged=True)._wire.count}
+
+
+def measure(row, path, scenario, sizes, a, baselines, tmp):
+    """
+    Run one repetition into `row`: bare, the networks, the floor, bare.
+
+    The ratios use the mean of the two bare runs around the others, since the shared VM's
+    speed drifts between runs.
+    """
+    auth = row['auth']
+    before = run_barrier(scenario, a.steps, sizes, a.timeout, tmp)
+    for mode in ('lockstep', 'burst'):
+        row[mode], first, row['cpu_' + mode] = run_network(path, a.steps, mode, a.timeout,
+                                                           tmp, auth)
+        if mode == 'lockstep':
+            row['first_s'] = first
+    # The same lockstep run with each node a new interpreter (cmdf-launch's default forks
+    # them from its preload server): what the preload gains at the start.
+    row['lockstep_no_preload'], row['first_s_no_preload'], _ = run_network(
+        path, a.steps, 'lockstep', a.timeout, tmp, auth, extra=['--no-preload'])
+    if a.auth_cost and auth:
+        for mode in ('lockstep', 'burst'):
+            row[mode + '_noauth'], _, _ = run_network(path, a.steps, mode, a.timeout, tmp,
+                                                      False)
+    for name, checkout in baselines.items():
+        for mode in ('lockstep', 'burst'):
+            row[f'{mode}_{name}'], first, _ = run_network(path, a.steps, mode, a.timeout,
+                                                          tmp, auth, checkout)
+            if mode == 'lockstep':
+                row[f'first_s_{name}'] = first
+    for mode in ('lockstep', 'burst'):
+        floor = run_barrier(scenario, a.steps, sizes, a.timeout, tmp, mode)
+        row['floor_' + mode], row['cpu_floor_' + mode] = (floor['steps_per_s'],
+                                                          floor['cpu_ms_per_step'])
+        if mode == 'lockstep':
+            row['first_s_floor'] = floor['first_s']
+    after = run_barrier(scenario, a.steps, sizes, a.timeout, tmp)
+    bare = 0.5 * (before['steps_per_s'] + after['steps_per_s'])
+    row.update(bare=bare, bare_runs=[before['steps_per_s'], after['steps_per_s']],
+               cpu_bare=before['cpu_ms_per_step'], rss_mb_bare=before['rss_mb'])
+    for key in ['lockstep', 'burst', 'floor_lockstep', 'floor_burst', 'lockstep_noauth',
+                'burst_noauth', 'lockstep_no_preload'] + [
+                    f'{mode}_{name}' for name in baselines for mode in ('lockstep', 'burst')]:
+        if key in row:
+            row['ratio_' + key] = row[key] / bare
+    for mode in ('lockstep', 'burst'):
+        row[f'of_floor_{mode}'] = row[mode] / row['floor_' + mode]
+    if 'burst_noauth' in row:
+        row['auth_cost'] = 1.0 - row['burst'] / row['burst_noauth']
+        row['auth_cost_lockstep'] = 1.0 - row['lockstep'] / row['lockstep_noauth']
+
+
+def _cpu_text(cpu):
+    return ', '.join(f'{role} {ms:.1f}' for role, ms in sorted(cpu.items())) + (
+        f' = {sum(cpu.values()):.1f} ms' if cpu else 'not measured')
+
+
+def print_row(label, row, baselines):
+    """Print one repetition: steps/s, ratios, first step, CPU per step by role."""
+    pad = ''
+    print(f'{label:16s} bare {row["bare"]:7.1f} steps/s ({row["bare_runs"][0]:.0f}, '
+          f'{row["bare_runs"][1]:.0f}) | network lockstep {row["lockstep"]:7.1f} '
+          f'({row["ratio_lockstep"]:.2f}) | burst {row["burst"]:7.1f} '
+          f'({row["ratio_burst"]:.2f}) | first step {row["first_s"]:.2f} s '
+          f'({row["first_s_no_preload"]:.2f} s --no-preload)', flush=True)
+    print(f'{pad:16s} floor (bare + the network\'s other samples, no arithmetic): lockstep '
+          f'{row["floor_lockstep"]:7.1f} ({row["ratio_floor_lockstep"]:.2f}) | burst '
+          f'{row["floor_burst"]:7.1f} ({row["ratio_floor_burst"]:.2f}) | network / floor: '
+          f'lockstep {row["of_floor_lockstep"]:.2f}, burst {row["of_floor_burst"]:.2f} | '
+          f'first step {row["first_s_floor"]:.2f} s', flush=True)
+    for name, key in (('bare', 'cpu_bare'), ('floor burst', 'cpu_floor_burst'),
+                      ('network burst', 'cpu_burst'), ('floor lockstep', 'cpu_floor_lockstep'),
+                      ('network lockstep', 'cpu_lockstep')):
+        print(f'{pad:16s} CPU per step, {name + ":":17s} {_cpu_text(row[key])}'
+              + (f' (a member process: {row["rss_mb_bare"]:.1f} MB RSS)' if name == 'bare'
+                 else ''), flush=True)
+    if 'burst_noauth' in row:
+        print(f'{pad:16s} without auth: lockstep {row["lockstep_noauth"]:7.1f} '
+              f'({row["ratio_lockstep_noauth"]:.2f}) | burst {row["burst_noauth"]:7.1f} '
+              f'({row["ratio_burst_noauth"]:.2f}) | cost of auth: lockstep '
+              f'{100 * row["auth_cost_lockstep"]:.1f} %, burst {100 * row["auth_cost"]:.1f} %',
+              flush=True)
+    for name in baselines:
+        print(f'{pad:16s} {name + ":":13s} lockstep {row["lockstep_" + name]:7.1f} '
+              f'({row["ratio_lockstep_" + name]:.2f}) | burst {row["burst_" + name]:7.1f} '
+              f'({row["ratio_burst_" + name]:.2f}) | first step '
+              f'{row["first_s_" + name]:.2f} s', flush=True)
 
 
 AIMS = {'ratio_lockstep': 0.75, 'ratio_burst': 0.85, 'first_s': 2.0, 'auth_cost': 0.05}
@@ -248,6 +334,13 @@ def print_aims(results):
             met = v <= aim if at_most else v >= aim
             print(f'  {label:16s} {text:28s} {v:6.2f} (aim {"<=" if at_most else ">="} '
                   f'{aim:g}): {"met" if met else "NOT met"}')
+            floor = key.replace('ratio_', 'ratio_floor_').replace('first_s', 'first_s_floor')
+            if floor != key and floor in rows[0]:
+                f = med(floor)
+                print(f'  {"":16s} {"  the floor reaches":28s} {f:6.2f}: the aim is '
+                      + ('within the floor' if (f <= aim if at_most else f >= aim) else
+                         'above the floor, out of reach of any network of these processes '
+                         'on this machine'))
 
 
 def main():
@@ -265,13 +358,7 @@ def main():
     ap.add_argument('--baseline', metavar='DIR', action='append', default=[],
                     help='also run lockstep and burst of the checkout in DIR, same run '
                     '(repeatable)')
-    ap.add_argument('--member', type=int, default=None, help=argparse.SUPPRESS)
-    ap.add_argument('--neighbours', default='', help=argparse.SUPPRESS)
-    ap.add_argument('--size', type=int, default=5, help=argparse.SUPPRESS)
     a = ap.parse_args()
-    if a.member is not None:
-        nbrs = [int(j) for j in a.neighbours.split(',') if j]
-        return member(a.member, nbrs, a.steps, L, a.size, a.timeout)
     baselines = {os.path.basename(os.path.normpath(d)): os.path.abspath(d) for d in a.baseline}
     tmp = tempfile.mkdtemp(prefix='cmdf_bench_')
     configs = [('N=5 case5 tree', CASE5), ('N=10 ring', ring_scenario(
@@ -281,61 +368,15 @@ def main():
     results = []
     for label, path in configs:
         scenario = load_scenario(path).with_L(L)
-        size = 3 + scenario.n * scenario.n + scenario.n
+        sizes = message_sizes(scenario)
         rows = []
         for rep in range(a.repeat):
-            # bare, network(s), bare: the ratios use the mean of the two bare runs around
-            # them, since the shared VM's speed drifts between runs.
-            auth = not a.no_auth
-            before = run_bare(scenario, a.steps, size, a.timeout, tmp)
-            lockstep, first = run_network(path, a.steps, 'lockstep', a.timeout, tmp, auth)
-            burst, _ = run_network(path, a.steps, 'burst', a.timeout, tmp, auth)
-            # The same lockstep run with each node a new interpreter (cmdf-launch's default
-            # forks them from its preload server): what the preload gains at the start.
-            extra = {}
-            extra['lockstep_no_preload'], extra['first_s_no_preload'] = run_network(
-                path, a.steps, 'lockstep', a.timeout, tmp, auth, extra=['--no-preload'])
-            if a.auth_cost and auth:
-                extra['lockstep_noauth'], _ = run_network(path, a.steps, 'lockstep', a.timeout,
-                                                          tmp, False)
-                extra['burst_noauth'], _ = run_network(path, a.steps, 'burst', a.timeout, tmp,
-                                                       False)
-            for name, checkout in baselines.items():
-                extra[f'lockstep_{name}'], extra[f'first_s_{name}'] = run_network(
-                    path, a.steps, 'lockstep', a.timeout, tmp, auth, checkout)
-                extra[f'burst_{name}'], _ = run_network(path, a.steps, 'burst', a.timeout, tmp,
-                                                        auth, checkout)
-            after = run_bare(scenario, a.steps, size, a.timeout, tmp)
-            bare = 0.5 * (before + after)
             row = {'config': label, 'N': scenario.N, 'L': L, 'steps': a.steps, 'repeat': rep,
-                   'auth': auth, 'bare': bare, 'bare_runs': [before, after],
-                   'lockstep': lockstep, 'burst': burst, 'ratio_lockstep': lockstep / bare,
-                   'ratio_burst': burst / bare, 'first_s': first, **extra}
-            for key in ['lockstep_noauth', 'burst_noauth', 'lockstep_no_preload'] + [
-                    f'{mode}_{name}' for name in baselines for mode in ('lockstep', 'burst')]:
-                if key in row:
-                    row['ratio_' + key] = row[key] / bare
-            if 'burst_noauth' in row:
-                row['auth_cost'] = 1.0 - burst / row['burst_noauth']
-                row['auth_cost_lockstep'] = 1.0 - lockstep / row['lockstep_noauth']
+                   'auth': not a.no_auth}
+            measure(row, path, scenario, sizes, a, baselines, tmp)
             rows.append(row)
             if not a.json:
-                print(f'{label:16s} bare {bare:7.1f} steps/s ({before:.0f}, {after:.0f}) | '
-                      f'network lockstep {lockstep:7.1f} ({row["ratio_lockstep"]:.2f}) | '
-                      f'burst {burst:7.1f} ({row["ratio_burst"]:.2f}) | first step '
-                      f'{first:.2f} s ({row["first_s_no_preload"]:.2f} s --no-preload)',
-                      flush=True)
-                if 'burst_noauth' in row:
-                    print(f'{"":16s} without auth: lockstep {row["lockstep_noauth"]:7.1f} '
-                          f'({row["ratio_lockstep_noauth"]:.2f}) | burst '
-                          f'{row["burst_noauth"]:7.1f} ({row["ratio_burst_noauth"]:.2f}) | '
-                          f'cost of auth: lockstep {100 * row["auth_cost_lockstep"]:.1f} %, '
-                          f'burst {100 * row["auth_cost"]:.1f} %', flush=True)
-                for name in baselines:
-                    print(f'{"":16s} {name + ":":13s} lockstep {row["lockstep_" + name]:7.1f} '
-                          f'({row["ratio_lockstep_" + name]:.2f}) | burst '
-                          f'{row["burst_" + name]:7.1f} ({row["ratio_burst_" + name]:.2f}) | '
-                          f'first step {row["first_s_" + name]:.2f} s', flush=True)
+                print_row(label, row, baselines)
         results += rows
         if a.repeat > 1 and not a.json:
             keys = [k for k in rows[0]
