@@ -334,13 +334,16 @@ def print_aims(results):
             met = v <= aim if at_most else v >= aim
             print(f'  {label:16s} {text:28s} {v:6.2f} (aim {"<=" if at_most else ">="} '
                   f'{aim:g}): {"met" if met else "NOT met"}')
-            floor = key.replace('ratio_', 'ratio_floor_').replace('first_s', 'first_s_floor')
+            floor = key.replace('ratio_', 'ratio_floor_')
             if floor != key and floor in rows[0]:
                 f = med(floor)
-                print(f'  {"":16s} {"  the floor reaches":28s} {f:6.2f}: the aim is '
-                      + ('within the floor' if (f <= aim if at_most else f >= aim) else
+                print(f'  {"":16s} {"  the floor reaches":28s} {f:6.3f}: the aim is '
+                      + ('within the floor' if f >= aim else
                          'above the floor, out of reach of any network of these processes '
                          'on this machine'))
+            if key == 'first_s' and 'first_s_floor' in rows[0]:
+                print(f'  {"":16s} {"  the floor reaches":28s} {med("first_s_floor"):6.2f} '
+                      '(new interpreters importing rclpy only; forks can start sooner)')
 
 
 def main():

@@ -171,3 +171,29 @@ def test_empty_port_files_that_nobody_holds_are_removed(tmp_path, monkeypatch):
     children._remove_empty_ports()
     left = sorted(p.name for p in tmp_path.iterdir())
     assert left == sorted(set(files) - {'fastrtps_port31675'}), left
+
+
+def test_renice_reaches_every_thread_of_a_child(tmp_path):
+    """Child.renice adds to each thread's niceness (Linux keeps one per thread)."""
+    code = ('import threading, time\n'
+            'for _ in range(3):\n'
+            '    threading.Thread(target=time.sleep, args=(30,), daemon=True).start()\n'
+            'print("up", flush=True)\n'
+            'time.sleep(30)\n')
+    child = Child('threads', [sys.executable, '-c', code], dict(os.environ), str(tmp_path))
+    try:
+        end = time.monotonic() + 20
+        while time.monotonic() < end and 'up' not in open(child.out_path).read():
+            time.sleep(0.02)
+        task = f'/proc/{child.proc.pid}/task'
+
+        def nices():
+            return sorted(int(open(f'{task}/{t}/stat').read().rsplit(')', 1)[1].split()[16])
+                          for t in os.listdir(task))
+        base = os.getpriority(os.PRIO_PROCESS, 0)    # what the child inherited
+        assert nices() == [base] * 4
+        child.renice(7)
+        assert nices() == [min(19, base + 7)] * 4
+    finally:
+        child.signal(signal.SIGKILL)
+        child.proc.wait()

@@ -426,6 +426,59 @@ def test_ctrl_c_stops_every_child(tmp_path):
     assert not netutil.wait_gone(under, 10)
 
 
+def _nices(pid):
+    """Return the niceness of every thread of process `pid` (/proc/<pid>/task/*/stat)."""
+    out = []
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        fields = netutil.stat_fields(f'{pid}/task/{tid}')
+        if fields is not None:
+            out.append(int(fields[16]))
+    return out
+
+
+def _lines(path):
+    try:
+        with open(path) as f:
+            return sum(1 for _ in f)
+    except FileNotFoundError:
+        return 0
+
+
+def test_the_monitor_is_niced_once_the_network_runs_not_before(tmp_path):
+    """
+    The monitor starts at the sensors' niceness, and runs niced after the first step.
+
+    cmdf-launch adds MONITOR_NICE to every thread of it once the record has a step: the
+    sensors' start barrier waits for the monitor's readers, so it must not start last.
+    """
+    from cmdf_ros.tools.launch.children import MONITOR_NICE
+
+    record = tmp_path / 'rec.jsonl'
+    with netutil.domain() as dom:
+        argv = netutil.launch_argv('example1', 0, record, dom, timeout=120,
+                                   extra=['--mode', 'rate', '--rate', '20'])
+        proc = netutil.start(argv, netutil.ros_env(dom, tmp_path / 'log'))
+        try:
+            before = None
+            end = time.monotonic() + 60
+            while before is None and time.monotonic() < end:
+                pid = netutil.node_pid('monitor', proc.pid)
+                if pid is not None and not _lines(record):
+                    nices = _nices(pid)
+                    # Renicing waits for a record line: none yet, so none has happened.
+                    if not _lines(record):
+                        before = nices
+                time.sleep(0.02)
+            _wait_for_lines(str(record), 5, 60)
+            after = _nices(netutil.node_pid('monitor', proc.pid))
+            sensor = _nices(netutil.node_pid('sensor_1', proc.pid))
+        finally:
+            netutil.stop(proc)
+    assert before and set(before) == {0}, before
+    assert len(after) > 1 and set(after) == {MONITOR_NICE}, after
+    assert set(sensor) == {0}, sensor
+
+
 def test_every_node_dies_with_a_killed_launcher(tmp_path):
     """
     SIGKILL to cmdf-launch: no node, and no process of its preload server, outlives it.

@@ -31,9 +31,12 @@ TAIL_LINES = 12
 
 MONITOR_NICE = 10
 """
-Scheduling niceness added to the monitor. It only observes: on a loaded machine it should
-yield the CPU to the plant and the sensors (whose rounds are the critical path) and catch up
-from its KEEP_ALL queues; at nice 10 the network ran 10-20 % faster on 2 cores.
+Scheduling niceness added to the monitor once the network runs. It only observes: on a loaded
+machine it should yield the CPU to the plant and the sensors (whose rounds are the critical
+path) and catch up from its KEEP_ALL queues; at nice 10 the network ran 10-20 % faster on 2
+cores. Not before the first step: the sensors' start barrier waits for the monitor's readers,
+and a niced monitor starting among a dozen processes came last (N = 10 ring, first step
+4.4-5.0 s niced from the start, 3.8-4.2 s niced after it; 3 runs each, alternating).
 """
 
 
@@ -234,6 +237,20 @@ class Child:
             self.proc = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=out,
                                          stderr=err,
                                          preexec_fn=functools.partial(_child_setup, nice))
+
+    def renice(self, increment):
+        """Add `increment` to the niceness of every thread of the running child."""
+        # Linux keeps a niceness per thread: the process's own covers only its main thread.
+        try:
+            tids = os.listdir(f'/proc/{self.proc.pid}/task')
+        except OSError:
+            return
+        for tid in map(int, tids):
+            try:
+                os.setpriority(os.PRIO_PROCESS, tid,
+                               os.getpriority(os.PRIO_PROCESS, tid) + increment)
+            except OSError:
+                pass    # the thread ended meanwhile
 
     def poll(self):
         """Return the exit status, or None while it runs."""

@@ -110,17 +110,23 @@ def run(args, checked, stream=None):
     try:
         # A replay runs the bag's steps (validate counted them).
         replayed = steps if getattr(args, 'replay', None) else None
+        niced = []
         for name, argv in node_commands(args, scenario, record_path, auth, replayed):
-            # Niced for throughput in plant mode; with timing it must keep up with the clock.
-            # The recorder is off the critical path as well (KEEP_ALL queues hold its input).
-            nice = (MONITOR_NICE if name in ('monitor', 'recorder') and scenario.timing is None
-                    else 0)
-            children.append(Child(name, faults.argv(name, argv), env, run_dir, nice,
+            children.append(Child(name, faults.argv(name, argv), env, run_dir,
                                   preload=preload))
+            # Niced for throughput in plant mode once it runs (children.MONITOR_NICE); with
+            # timing it must keep up with the clock. The recorder is off the critical path
+            # as well (KEEP_ALL queues hold its input).
+            if name in ('monitor', 'recorder') and scenario.timing is None:
+                niced.append(children[-1])
         faults.attach(children)
         while True:
             time.sleep(0.1)
             done = tail.poll()
+            if done and niced:
+                for c in niced:
+                    c.renice(MONITOR_NICE)
+                niced = []
             faults.outside_deaths(children, done > 0)
             faults.poll(children, env, run_dir)
             failed = _failed(children, faults)
