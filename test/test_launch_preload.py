@@ -72,22 +72,27 @@ def test_a_fork_has_its_title_environment_files_status_and_group(tmp_path):
         sys.path.remove(str(tmp_path))
 
 
-def test_the_server_forks_with_one_thread_and_no_ros_library(tmp_path):
+def test_the_server_forks_with_one_thread_and_no_rcl_dds_or_tracer(tmp_path):
     """
     The real preload: a fork finds numpy and this package loaded, rclpy not, and its parent.
 
-    Its parent (the server) has one thread and has loaded no ROS or DDS library: a fork
-    copies no thread, so no mutex a missing thread holds (a server with rclpy loaded had
-    LTTng-UST's two threads, and a fork hung in Node()).
+    Its parent (the server) has one thread and has loaded neither rcl, nor the rmw
+    implementation, nor Fast DDS, nor rcl's tracer: a fork copies no thread, so no mutex a
+    missing thread holds (a server with rclpy loaded had LTTng-UST's two threads, and a fork
+    hung in Node()). The message type supports it loads (warm.py) are plain libraries.
     """
     mod = tmp_path / 'probe_server.py'
     mod.write_text(
         'import os, sys\n'
         'def main():\n'
         '    parent = os.getppid()\n'
-        '    maps = open(f"/proc/{parent}/maps").read()\n'
+        '    libs = {line.split()[-1].rsplit("/", 1)[-1].split(".so")[0]\n'
+        '            for line in open(f"/proc/{parent}/maps") if ".so" in line}\n'
+        '    banned = ("librcl", "librmw_fastrtps_cpp", "librmw_fastrtps_shared_cpp",\n'
+        '              "libfastrtps", "libtracetools")\n'
         '    print(len(os.listdir(f"/proc/{parent}/task")),\n'
-        '          [lib for lib in ("librcl", "fastrtps", "lttng", "librmw") if lib in maps],\n'
+        '          sorted(lib for lib in libs if lib in banned or "lttng" in lib),\n'
+        '          "libstd_msgs__rosidl_typesupport_c" in libs,\n'
         '          "numpy" in sys.modules, "cmdf_ros.protocol.consensus" in sys.modules,\n'
         '          "rclpy" in sys.modules, "scipy" in sys.modules)\n'
         '    return 0\n')
@@ -101,7 +106,7 @@ def test_the_server_forks_with_one_thread_and_no_ros_library(tmp_path):
     finally:
         sys.path.remove(str(tmp_path))
     # Nor scipy, which only the monitor imports: every fork would map it.
-    assert out.read_text() == '1 [] True True False False\n'
+    assert out.read_text() == '1 [] True True True False False\n'
 
 
 def test_the_server_outlives_a_group_signal_and_leaves_the_launcher_as_it_was(tmp_path):

@@ -60,10 +60,8 @@ does not cover them. Nothing given is silently changed, apart from integers read
 
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-import re
 
 import numpy as np
-import yaml
 
 from .actual import actual_source, all_or_none, missing_actual
 from .errors import ScenarioError
@@ -73,6 +71,7 @@ from .interfaces import Input, Output, parse_input, parse_output
 from .locate import find_scenario
 from .models import ConstantVelocity, parse_model
 from .timing import parse_timing, Timing
+from . import yamltext
 from .topology import metropolis_weights, reachable
 
 __all__ = ['ConstantVelocity', 'Input', 'load_scenario', 'Output', 'parse_scenario', 'Scenario',
@@ -84,36 +83,6 @@ _TOP_REQUIRED = ('name', 'model', 'initial', 'sensors', 'topology', 'consensus_r
 _TOP_OPTIONAL = ('description', 'seed', 'steps', 'timing', 'output')
 _THEORY_NOTE = ("the paper's theory assumes a doubly stochastic weight matrix with a "
                 'positive diagonal and does not cover these weights')
-
-
-class _Loader(yaml.SafeLoader):
-    """A SafeLoader that rejects duplicate keys and reads ``1e-3`` as a number."""
-
-    def construct_mapping(self, node, deep=False):
-        """Construct a mapping, refusing a key that appears twice."""
-        if isinstance(node, yaml.MappingNode):
-            seen = set()
-            for key_node, _ in node.value:
-                if key_node.tag == 'tag:yaml.org,2002:merge':
-                    continue
-                key = self.construct_object(key_node, deep=True)
-                try:
-                    duplicate = key in seen
-                except TypeError:
-                    # Unhashable keys get their own error from SafeLoader below.
-                    continue
-                if duplicate:
-                    raise yaml.constructor.ConstructorError(
-                        None, None, f'duplicate key {key!r}', key_node.start_mark)
-                seen.add(key)
-        return super().construct_mapping(node, deep=deep)
-
-
-# YAML 1.1 needs a dot in a float, so PyYAML reads 1e-3 as the string '1e-3'.
-_Loader.add_implicit_resolver(
-    'tag:yaml.org,2002:float',
-    re.compile(r'^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$'),
-    list('-+0123456789.'))
 
 
 # eq=False: the generated __eq__ would compare numpy arrays and raise on truth testing.
@@ -281,9 +250,9 @@ def load_scenario(path):
         raise _with_source(ScenarioError(
             source, f'not UTF-8 text ({err.reason} at byte {err.start})'), source) from None
     try:
-        data = yaml.load(text, Loader=_Loader)
-    except yaml.YAMLError as err:
-        raise _with_source(ScenarioError(source, _yaml_problem(err)), source) from None
+        data = yamltext.load(text)
+    except yamltext.YamlProblem as err:
+        raise _with_source(ScenarioError(source, str(err)), source) from None
     if data is None:
         raise _with_source(ScenarioError(source, 'the file is empty'), source)
     return parse_scenario(data, source)
@@ -302,14 +271,6 @@ def parse_scenario(data, source='<dict>'):
 def _with_source(err, source):
     err.source = source
     return err
-
-
-def _yaml_problem(err):
-    mark = getattr(err, 'problem_mark', None)
-    problem = getattr(err, 'problem', None) or str(err)
-    if mark is not None:
-        return f'invalid YAML at line {mark.line + 1}, column {mark.column + 1}: {problem}'
-    return f'invalid YAML: {problem}'
 
 
 def _parse(data, source):

@@ -5,10 +5,11 @@ Every node process imports the same things before it can start its participant: 
 interpreter, numpy, rclpy and the message packages, and this package; about 0.4 CPU s each,
 so that on 2 cores the imports of a 12-process run take most of the time to its first step.
 With --preload the standard library's fork server (multiprocessing, 'forkserver' context)
-imports all of it but rclpy and the ROS C libraries once (`PRELOAD`), and every child is a
-fork of that server: those imports are done, and the pages they fill are shared until
-written. The server holds one thread and no ROS library; each fork loads rclpy and creates
-its own participant as a fresh process does (OpenBLAS is given one thread, so that no BLAS
+imports all of it but rclpy, rcl and DDS once (`PRELOAD`; the messages' type supports
+too, see warm.py), and every child is a fork of that server: those imports are done, and
+the pages they fill are shared until written. The server holds one thread and neither rcl,
+nor Fast DDS, nor rcl's tracer; each fork loads rclpy and creates its own participant as a
+fresh process does (OpenBLAS is given one thread, so that no BLAS
 thread is forked either).
 
 A program that runs cmdf-launch in its own process (cli.main, runner.run) needs the usual
@@ -39,9 +40,9 @@ PRELOAD = ('numpy', 'yaml', 'std_msgs.msg', 'diagnostic_msgs.msg',
            'cmdf_ros.protocol.startup', 'cmdf_ros.protocol.timing', 'cmdf_ros.tools.launch',
            __name__, 'cmdf_ros.tools.launch.warm')
 """
-What the server imports: everything the nodes import except rclpy and the ROS C libraries
-(numpy, PyYAML, the message classes, this package's core, codec and protocol; not
-scipy.special, which only the monitor needs: in the server, every fork would map it);
+What the server imports: everything the nodes import except rclpy, rcl and DDS (numpy,
+PyYAML, the message classes, this package's core, codec and protocol; not scipy.special,
+which only the monitor needs: in the server, every fork would map it);
 the launcher's package, which multiprocessing runs as the fork's main module when
 cmdf-launch is a console script (its ``__main__`` guard keeps it from running); this module
 (whose `_child_main` each fork runs) and, last, `warm`.
@@ -50,7 +51,8 @@ Not rclpy: loading the ROS libraries starts threads (rcl's LTTng-UST tracer star
 a fork copies a locked mutex of a thread it does not copy. Seen: a fork of a server that had
 imported rclpy hung in rclpy's Node() about once in twenty, and with LTTng-UST's fork hooks
 still once in a few hundred under load. Each fork imports rclpy itself (about 0.1 CPU s);
-a test checks that the server has one thread and no ROS library.
+a test checks that the server has one thread and none of rcl, the rmw implementation, Fast
+DDS and LTTng-UST loaded.
 """
 
 _SERVER_ENV = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1'}
