@@ -1,5 +1,6 @@
 """Bare scenario names: `-p scenario:=cv2d.yaml` finds the installed (or checked-out) file."""
 
+import json
 import os
 import subprocess
 import sys
@@ -42,3 +43,17 @@ def test_a_node_given_a_bare_name_loads_it(tmp_path):
     # Not a scenario error (status 2): the barrier times out, nobody else is there.
     assert res.returncode == 1, res.stderr
     assert 'monitor of cv2d' in res.stderr and 'start barrier timed out' in res.stderr
+
+
+@pytest.mark.network
+def test_cmdf_launch_runs_a_bare_scenario_name_from_any_folder(tmp_path):
+    """The launcher hands its nodes the file it validated, not the name (seen: 'not found')."""
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        res = subprocess.run(
+            [sys.executable, '-m', 'cmdf_ros.tools.launch', 'example1', '--steps', '3',
+             '--json', '--domain-id', str(dom), '--timeout', '90'],
+            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=150)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out['steps'] == 3 and out['source'] == os.path.abspath(find_scenario('example1'))

@@ -115,7 +115,9 @@ def node_commands(args, scenario, record_path, auth=None, replayed=None):
     runs the `replayed` steps.
     """
     py = [sys.executable, '-m']
-    path = os.path.abspath(args.scenario)
+    # The file that was validated: a bare name may be an installed scenario (core.locate),
+    # which the nodes, started elsewhere, would look for in their own folder.
+    path = os.path.abspath(scenario.source)
     common = ['-p', f'scenario:={path}']
     steps = args.steps if replayed is None else replayed
     if steps is not None:

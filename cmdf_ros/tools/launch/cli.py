@@ -286,7 +286,7 @@ def _print_report(args, checked, result, records, logs=None):
             raise CliError(f'--plot: cannot write {args.plot}: {one_line(exc)}',
                            EXIT_FAILED) from None
     if args.json:
-        print(json.dumps({'scenario': scenario.name, 'source': os.path.abspath(args.scenario),
+        print(json.dumps({'scenario': scenario.name, 'source': os.path.abspath(scenario.source),
                           'L': scenario.L, 'steps': len(records), 'last_step': k,
                           'domain_id': result.domain,
                           'steps_per_s': rate, 'status': result.status, 'record': args.record,
