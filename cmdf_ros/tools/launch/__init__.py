@@ -33,10 +33,35 @@ cmdf_ros.tools.progress, the figure cmdf_ros.tools.plots.plot_record, the record
 cmdf_ros.protocol.record.
 """
 
-from .children import child_env, Child, node_commands, pick_domain, profile_path, stop_all
-from .cli import build_parser, Checked, main, validate
-from .faults import Faults
-from .runner import PROG, run, RunResult
+import importlib
+import sys
 
-__all__ = ['build_parser', 'Checked', 'Child', 'child_env', 'Faults', 'main', 'node_commands',
-           'pick_domain', 'profile_path', 'PROG', 'run', 'RunResult', 'stop_all', 'validate']
+_EXPORTS = {'build_parser': 'cli', 'Checked': 'cli', 'Child': 'children',
+            'child_env': 'children', 'Faults': 'faults', 'node_commands': 'children',
+            'pick_domain': 'children', 'profile_path': 'children', 'PROG': 'runner',
+            'run': 'runner', 'RunResult': 'runner', 'stop_all': 'children', 'validate': 'cli'}
+"""Names of this package and their modules, imported when first asked for (PEP 562)."""
+
+__all__ = sorted(_EXPORTS) + ['main']
+
+
+def main(argv=None):
+    """
+    Run cmdf-launch (cli.main) with `argv`; as a program (`argv` None), preload first.
+
+    The program starts its preload server before it imports the rest of the launcher
+    (numpy, the codecs, the scenario's validation: 0.3-0.4 s), so that the server's own
+    imports overlap them (preload.prestart); this package imports nothing until asked.
+    """
+    if argv is None:
+        from . import preload
+        preload.prestart(sys.argv[1:])
+    from .cli import main as run_cli
+    return run_cli(argv)
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    return getattr(importlib.import_module(f'{__name__}.{module}'), name)

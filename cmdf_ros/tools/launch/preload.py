@@ -144,6 +144,28 @@ class ForkedProcess:
         return self.poll()
 
 
+def prestart(argv):
+    """
+    Start the fork server now, unless `argv` (cmdf-launch's options) says --no-preload.
+
+    cmdf-launch as a program calls this before it imports the rest of itself: the server's
+    imports (0.6-0.7 s on a core) then overlap the launcher's own and its validation of the
+    scenario, instead of following them. Preloader finds it running; without setproctitle
+    nothing starts here (Preloader says what is missing).
+    """
+    if '--no-preload' in argv or '-h' in argv or '--help' in argv:
+        return
+    try:
+        import setproctitle  # noqa: F401 - checked here, used in the children
+    except ImportError:
+        return
+    from multiprocessing import forkserver
+
+    multiprocessing.get_context('forkserver').set_forkserver_preload(list(PRELOAD))
+    with _server_start():
+        forkserver.ensure_running()
+
+
 class Preloader:
     """Start children as forks of one fork server that has imported `PRELOAD`."""
 
