@@ -2,6 +2,7 @@
 A hostile participant for the bad-input test: floods a running CMDF network with bad traffic.
 
     python test/injector.py SCENARIO --count 3000 [--per-step M] [--seed S] [--timeout T]
+        [--resume FILE]
 
 It waits for the latched ready flag of every sensor before it subscribes (an extra reader on
 a sensor's topic would otherwise satisfy that sensor's start barrier in place of the real
@@ -26,6 +27,10 @@ measurement and estimate messages of the current and next steps with plausible v
 (U = N H^T (R^u)^-1 H, V and y near the real ones), on the real sensors' topics, untagged,
 with a zero tag, tagged with another key, and real tagged messages moved to another sensor's
 topic. An authenticated node must drop every one (counted forged).
+
+With ``--resume FILE`` it creates FILE once its spies have matched every sensor's writers:
+the test holds the plant before an early step (hold_steps) until then, so that a network
+which starts sooner than this process cannot run its steps before the spies see any.
 
 Prints one JSON object: the number of messages published per kind, and 'total'.
 """
@@ -111,6 +116,11 @@ class Injector(Node):
         self.subs += [self.create_subscription(
             Float64MultiArray, common.sensor_topic(i, 'measurement'),
             self._spy(i, 'measurement'), qos, raw=True) for i in ids]
+
+    def spies_matched(self):
+        """Tell whether every spy has found its sensor's (or the plant's) writer."""
+        return bool(getattr(self, 'subs', None)) and all(
+            sub.get_publisher_count() >= 1 for sub in self.subs)
 
     def _create_publishers(self):
         # Only once the network runs: every start barrier has passed, so these writers
@@ -331,6 +341,8 @@ def main():
     ap.add_argument('--timeout', type=float, default=120.0)
     ap.add_argument('--forge', action='store_true',
                     help='well-formed forged traffic for an authenticated network')
+    ap.add_argument('--resume', default='',
+                    help='file to create once the spies have matched (the plant\'s hold)')
     a = ap.parse_args()
     scenario = load_scenario(a.scenario)
     rclpy.init()
@@ -343,6 +355,9 @@ def main():
     try:
         while time.monotonic() < end and not node.done:
             executor.spin_once(timeout_sec=0.1)
+            if a.resume and node.spies_matched():
+                open(a.resume, 'w').close()
+                a.resume = ''
             if node.k_seen != last_step:
                 last_step, last_change = node.k_seen, time.monotonic()
             elif last_step and time.monotonic() - last_change > 5.0:

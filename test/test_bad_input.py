@@ -31,6 +31,8 @@ RUN_TIMEOUT = 150.0
 # a lockstep run of 60 steps can be over before the injector's readers have matched (it
 # creates them once every sensor is ready); the estimates of the two modes are the same.
 RATE = ['--mode', 'rate', '--rate', '15']
+HOLD_STEP = 3
+"""The step the plant holds before until the injector sees the traffic (its resume file)."""
 
 MODULES = {
     'plant': ['cmdf_ros.nodes.plant'],
@@ -51,10 +53,18 @@ def _launch(tmp_path, tag, dom, steps, seed, injector_count=0, auth=False, extra
     procs = []
     try:
         if injector_count:
+            # The plant holds before step HOLD_STEP until the injector's spies have matched:
+            # the network (forks of a preloaded server) starts sooner than the injector (a
+            # new interpreter) and could otherwise run every step before it sees one (seen).
+            params = tmp_path / f'hold_{tag}.yaml'
+            params.write_text(f"plant:\n  ros__parameters:\n    hold_steps: '{HOLD_STEP}'\n"
+                              f"    hold_dir: '{tmp_path}'\n")
+            argv += ['--params-file', str(params)]
             procs.append(netutil.start(
                 [sys.executable, INJECTOR, netutil.scenario_path('cv2d'), '--count',
                  str(injector_count), '--per-step', str(2 * injector_count // steps),
-                 '--seed', str(seed), '--timeout', str(RUN_TIMEOUT)]
+                 '--seed', str(seed), '--timeout', str(RUN_TIMEOUT),
+                 '--resume', str(tmp_path / f'resume_{HOLD_STEP}')]
                 + (['--forge'] if auth else []), env))
         procs.append(netutil.start(argv, env))
         rc, out, err = netutil.finish(procs[-1], RUN_TIMEOUT + 30)
@@ -85,8 +95,8 @@ def test_injected_bad_traffic_changes_no_estimate(tmp_path):
     """
     # Lockstep: every sensor is within a step of the traffic the injector sees, so what it
     # sends as stale is stale for all (in rate mode a lagging sensor may still be at that
-    # step: then it is a well-formed forged message, the next test's case). 200 steps, so
-    # that the run does not end before the injector's readers have matched.
+    # step: then it is a well-formed forged message, the next test's case). 200 steps: the
+    # injector sends 2 * count / steps a step, so its count is out by about step 100.
     steps, seed, count = 200, 21, 3000
     scenario = load_scenario(netutil.scenario_path('cv2d'))
     with netutil.domain() as dom:
