@@ -234,3 +234,29 @@ def test_a_failed_publish_is_logged_not_a_crash():
     sent = []
     NetworkGuard.send(node, SimpleNamespace(topic_name='/x', publish=sent.append), b'ok')
     assert sent == [b'ok'] and len(logged) == 1
+
+
+def test_the_two_publisher_check_waits_from_the_endpoints_matching_not_the_flags():
+    """
+    NetworkGuard.duplicates_settled: `exclusive_settle` s from when every own endpoint matched.
+
+    The plant's barrier also waits for every ready flag; counted from there, the plant's 0.5 s
+    came on top of the last flag at every start.
+    """
+    from types import SimpleNamespace
+
+    from cmdf_ros.nodes.guard import NetworkGuard
+    from cmdf_ros.protocol.startup import EndpointBarrier
+
+    readers = [0]
+    barrier = EndpointBarrier()
+    barrier.expect('s1/measurement', lambda: readers[0], 1)
+    node = SimpleNamespace(barrier=barrier, exclusive_settle=0.5, _barrier_open=None)
+    assert not NetworkGuard.duplicates_settled(node, 1.0)
+    assert not NetworkGuard.duplicates_settled(node, 9.0)      # unmatched: no clock yet
+    readers[0] = 1
+    assert not NetworkGuard.duplicates_settled(node, 10.0)     # matched: the clock starts
+    assert not NetworkGuard.duplicates_settled(node, 10.4)
+    assert NetworkGuard.duplicates_settled(node, 10.5)
+    readers[0] = 0                                             # a reader lost: still settled
+    assert NetworkGuard.duplicates_settled(node, 10.6)

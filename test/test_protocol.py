@@ -269,8 +269,9 @@ def test_endpoint_barrier_and_ready_flags():
     absent, asked = ['the monitor'], []
     b.expect('s1/consensus', lambda: counts['a'], 2)
     b.expect('s1/estimate', lambda: 2, 2, lambda: asked.append(1) or absent)
-    assert not b.ready() and asked == []
+    assert not b.ready() and not b.matched() and asked == []
     counts['a'] = 2
+    assert b.matched() and asked == []                # counts only: no graph query
     assert not b.ready() and len(asked) == 1
     assert b.missing() == ['s1/estimate (2/2; not yet the monitor)']
     absent.clear()

@@ -182,8 +182,10 @@ class CmdfNode(NetworkGuard, Node):
             # EventsExecutor may still deliver it) must not start the node twice.
             return
         now = time.monotonic()
+        # Every tick: the settle's clock starts when the endpoints match, before the flags.
+        settled = self.duplicates_settled(now)
         if self.barrier_ready():
-            if not self.duplicates_settled(now):
+            if not settled:
                 return
             self.destroy_timer(self._barrier_timer)
             self._barrier_timer = None

@@ -162,13 +162,17 @@ class NetworkGuard:
 
     def duplicates_settled(self, now):
         """
-        Tell whether `exclusive_settle` s have passed since the barrier first opened.
+        Tell whether `exclusive_settle` s have passed since this node's endpoints all matched.
 
-        From the opening, not from the start: that this node found every reader it waits for
-        does not mean it has found another node's writer (a missed announcement costs about
-        a second), so the check gets its own time after the barrier.
+        From then, not from the start: that this node found every reader it waits for does
+        not mean it has found another node's writer (a missed announcement costs about a
+        second), so the check gets its own time after that. Nor from the whole barrier's
+        opening: the plant's also waits for every node's ready flag, which says nothing of
+        another node's writers, and the settle then added its 0.5 s to every start.
         """
         if self._barrier_open is None:
+            if not self.barrier.matched():
+                return False
             self._barrier_open = now
         return now - self._barrier_open >= self.exclusive_settle
 

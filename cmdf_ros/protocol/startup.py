@@ -38,6 +38,10 @@ class EndpointBarrier:
                 out.append(f'{description} ({have}/{required}{named})')
         return out
 
+    def matched(self):
+        """Tell whether every endpoint has its count of matches (no graph query)."""
+        return all(count() >= required for _, count, required, _ in self._checks)
+
     def ready(self):
         """
         Tell whether every endpoint is matched, by every peer named.
@@ -45,7 +49,7 @@ class EndpointBarrier:
         The counts are checked every time; the peers (graph queries) only once every count
         is met, and then at most every `names_period` seconds.
         """
-        if not all(count() >= required for _, count, required, _ in self._checks):
+        if not self.matched():
             return False
         now = self._clock()
         if self._named_at is not None and now - self._named_at < self.names_period:
