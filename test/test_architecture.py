@@ -97,6 +97,21 @@ def test_core_and_protocol_never_import_rclpy(layer):
     subprocess.run([sys.executable, '-c', code], check=True, cwd=ROOT)
 
 
+@pytest.mark.parametrize('node', ['plant', 'sensor', 'sensor_group', 'monitor', 'drivers',
+                                  'recorder'])
+def test_no_node_imports_scipy_to_start(node):
+    """
+    Start-up: scipy (0.3-0.5 CPU s) is imported only when a node needs it, not by its module.
+
+    The monitor's truth-free checks import it once its ready flag is out (MonitorNode.on_start).
+    """
+    code = (f'import sys\nimport cmdf_ros.nodes.{node}\n'
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))\n")
+    out = subprocess.run([sys.executable, '-c', code], check=True, cwd=ROOT,
+                         capture_output=True, text=True).stdout
+    assert out.strip() == '[]'
+
+
 def test_modules_stay_small():
     """Every module is at most MAX_LINES lines (with the two declared exceptions)."""
     long = []

@@ -30,7 +30,6 @@ from .monitor_params import MonitorParams
 from .. import codec
 from ..core.errors import NotStabilisableError
 from ..core.steady import steady_state
-from ..protocol.datacheck import DataCheck
 from ..protocol.monitoring import MonitorCore
 from ..protocol.record import RecordWriter
 
@@ -55,17 +54,12 @@ class MonitorNode(common.CmdfNode):
             except OSError as err:
                 raise common.ParamError('record', f'cannot write {cfg.record}: '
                                         f'{err.strerror or err}') from None
-        check = None
-        if cfg.consistency_window or cfg.identify_every:
-            check = DataCheck(scenario, cfg.consistency_window, cfg.consistency_confirm,
-                              cfg.identify_every, cfg.identify_lags, cfg.identify_Q_structure,
-                              cfg.identify_R_structure, cfg.identify_history, log=self._log)
         self.core = MonitorCore(
             scenario, self.steps, sigma_f_rtol=cfg.sigma_f_rtol,
             silence_timeout=cfg.silence_timeout,
             grace=common.round_deadline(cfg.round_deadline, scenario) / 4,
             fault_hold=cfg.fault_hold, record=self._record is not None, source=cfg.scenario,
-            log=self._log, truth=scenario.timing is None, check=check)
+            log=self._log, truth=scenario.timing is None)
         self._truth = codec.TruthCodec(n, [s.m for s in scenario.sensors])
         self._estimates = {s.id: codec.EstimateCodec(n, N, s.m, tagged=self.tagged)
                            for s in scenario.sensors}
@@ -135,7 +129,9 @@ class MonitorNode(common.CmdfNode):
                                                       fingerprint=self.fingerprint))
         else:
             self.start_flags.ready()
-        self.core.start(now)
+        # After the flag: they import scipy (MonitorParams.data_check).
+        self.core.check = self.cfg.data_check(self.scenario, self._log)
+        self.core.start(time.monotonic())
 
     def _on_decided(self, start):
         if start.kind == 'join':

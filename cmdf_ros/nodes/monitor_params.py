@@ -50,3 +50,20 @@ class MonitorParams(common.NodeParams):
            'viewer that must see the statuses of the run; it must stay: one that leaves after '
            'the first status, published while waiting, leaves the barrier shut).',
         common.at_least(0))
+
+    def data_check(self, scenario, log):
+        """
+        Return the truth-free checks (protocol.datacheck) these parameters ask for, or None.
+
+        The monitor makes them once its ready flag is out, not at its start: datacheck
+        imports scipy (linalg for the closed loop, special for the chi-square bounds), 0.5 CPU
+        s that made the monitor the last node to be ready. The first steps' estimates wait in
+        its readers (KEEP_ALL) meanwhile; no step is added before this returns.
+        """
+        if not (self.consistency_window or self.identify_every):
+            return None
+        from ..protocol.datacheck import DataCheck
+
+        return DataCheck(scenario, self.consistency_window, self.consistency_confirm,
+                         self.identify_every, self.identify_lags, self.identify_Q_structure,
+                         self.identify_R_structure, self.identify_history, log=log)
