@@ -23,6 +23,11 @@ as processes can reach here, whatever its arithmetic costs.
 
 Every process prints one JSON line: steps/s from its second step to its last, and the CPU
 seconds (all its threads) it used over that span.
+
+`run(..., fork=True)` starts the processes as cmdf-launch does by default: as forks of one
+process that has imported the message classes and loaded their type supports (the launcher's
+warm-up, tools/launch/warm.py) but not rclpy (``--role zygote``, which reads one JSON line
+{argv, env, out} per process on stdin). Its first step is then the floor of the launcher's.
 """
 
 import argparse
@@ -31,7 +36,9 @@ import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
+import traceback
 
 
 def _cpu():
@@ -150,7 +157,8 @@ def member(a):
             t_start, cpu_start, first_at = time.monotonic(), _cpu(), time.time()
     elapsed, cpu = time.monotonic() - t_start, _cpu() - cpu_start
     _report(ex, {'role': 'member', 'idx': idx, 'steps_per_s': (a.steps - 1) / elapsed,
-                 'cpu_s': cpu, 'first_at': first_at, 'rss_mb': _rss_mb()})
+                 'cpu_s': cpu, 'first_at': first_at, 'rss_mb': _rss_mb(),
+                 'ppid': os.getppid()})
 
 
 def plant(a):
@@ -222,18 +230,87 @@ def monitor(a):
                  'seconds': time.monotonic() - first['t']})
 
 
+def zygote():
+    """Fork one process per JSON line {argv, env, out} on stdin; wait for them all."""
+    import cmdf_ros.tools.launch.warm  # noqa: F401 - the launcher's preload of these messages
+
+    pids = []
+    for line in sys.stdin:
+        job = json.loads(line)
+        pid = os.fork()
+        if pid == 0:
+            os.environ.clear()
+            os.environ.update(job['env'])
+            fd = os.open(job['out'], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            os.dup2(fd, 1)
+            sys.stdin.close()
+            sys.argv = job['argv']
+            code = 1
+            try:
+                code = main()
+            except BaseException:   # a fork must never return into this loop
+                traceback.print_exc()
+            finally:
+                sys.stdout.flush()
+                os._exit(code or 0)
+        pids.append(pid)
+    return max(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) for pid in pids)
+
+
+def _run_forked(argvs, env, timeout):
+    """Run `argvs` as forks of one zygote; return their output lines."""
+    with tempfile.TemporaryDirectory() as tmp:
+        outs = [os.path.join(tmp, f'{i}.out') for i in range(len(argvs))]
+        z = subprocess.Popen([sys.executable, os.path.abspath(__file__), '--role', 'zygote'],
+                             env=env, stdin=subprocess.PIPE, text=True)
+        try:
+            z.stdin.write(''.join(json.dumps({'argv': argv[1:], 'env': env, 'out': out}) + '\n'
+                                  for argv, out in zip(argvs, outs)))
+            z.stdin.close()
+            z.wait(timeout=timeout + 30)
+        finally:
+            if z.poll() is None:
+                z.kill()
+                z.wait()
+        lines = []
+        for out in outs:
+            with open(out) as f:
+                lines += f.read().splitlines()
+        return lines
+
+
+def _run_exec(argvs, env, timeout):
+    """Run `argvs` as new processes; return their output lines."""
+    procs = [subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, text=True)
+             for argv in argvs]
+    lines = []
+    try:
+        for p in procs:
+            lines += p.communicate(timeout=timeout + 30)[0].splitlines()
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    return lines
+
+
 L = 5
 """Consensus rounds per step, as in bench_network."""
 
 
-def run(scenario, steps, size, timeout, env, io='', measurement_size=0, estimate_size=0):
+def run(scenario, steps, size, timeout, env, io='', measurement_size=0, estimate_size=0,
+        fork=False):
     """
     Run the barrier (bare, or with io 'lockstep' or 'burst'); return its figures.
+
+    With `fork` the processes are forks of one zygote (see the module's docstring), else new
+    interpreters.
 
     {'steps_per_s': of the slowest member, 'cpu_ms_per_step': {role: CPU ms per step, summed
     over that role's processes}, 'first_s': from starting the processes to the last member's
     end of step 1 (interpreters, imports, discovery, the first step), 'rss_mb': the largest
-    resident memory of a member at its end}.
+    resident memory of a member at its end, 'parents': the members' parent process ids}.
     """
     base = [sys.executable, os.path.abspath(__file__), '--steps', str(steps), '--timeout',
             str(timeout), '--io', io, '--size', str(size), '--measurement-size',
@@ -245,18 +322,8 @@ def run(scenario, steps, size, timeout, env, io='', measurement_size=0, estimate
     if io:
         argvs += [base + ['--role', 'monitor'], base + ['--role', 'plant']]
     began = time.time()
-    procs = [subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, text=True)
-             for argv in argvs]
-    rows = []
-    try:
-        for p in procs:
-            out, _ = p.communicate(timeout=timeout + 30)
-            rows += [json.loads(line) for line in out.splitlines() if line.startswith('{')]
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+    lines = (_run_forked if fork else _run_exec)(argvs, env, timeout)
+    rows = [json.loads(line) for line in lines if line.startswith('{')]
     errors = [r for r in rows if 'error' in r]
     if errors or len(rows) != len(argvs):
         raise RuntimeError(f'barrier run ({io or "bare"}) failed: {errors or rows}')
@@ -266,13 +333,14 @@ def run(scenario, steps, size, timeout, env, io='', measurement_size=0, estimate
     return {'steps_per_s': min(r['steps_per_s'] for r in rows if r['role'] == 'member'),
             'cpu_ms_per_step': cpu,
             'first_s': max(r['first_at'] for r in rows if r['role'] == 'member') - began,
-            'rss_mb': max(r['rss_mb'] for r in rows if r['role'] == 'member')}
+            'rss_mb': max(r['rss_mb'] for r in rows if r['role'] == 'member'),
+            'parents': {r['ppid'] for r in rows if r['role'] == 'member'}}
 
 
 def main():
     """Run one process of the barrier (see the module's docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    ap.add_argument('--role', choices=('member', 'plant', 'monitor'), required=True)
+    ap.add_argument('--role', choices=('member', 'plant', 'monitor', 'zygote'), required=True)
     ap.add_argument('--member', type=int, default=0)
     ap.add_argument('--neighbours', default='')
     ap.add_argument('--n', type=int, default=0)
@@ -283,6 +351,8 @@ def main():
     ap.add_argument('--estimate-size', type=int, default=0)
     ap.add_argument('--timeout', type=float, default=180.0)
     a = ap.parse_args()
+    if a.role == 'zygote':
+        return zygote()
     return {'member': member, 'plant': plant, 'monitor': monitor}[a.role](a)
 
 

@@ -32,7 +32,10 @@ rates. `first step` is the time from starting cmdf-launch to the last sensor's e
 step 1 (the start: interpreter, imports, discovery, the barrier), from the lockstep run (for
 the floor: from starting its processes to the last member's end of its first step); each
 repetition also runs lockstep with ``--no-preload`` (every node a new interpreter instead of
-a fork of the launcher's preload server) and prints its first step beside it.
+a fork of the launcher's preload server) and prints its first step beside it. The lockstep
+floor's processes start as cmdf-launch's do, forks of one process that has imported the
+messages (barrier.run's `fork`), the burst floor's as new interpreters: the two floors of the
+first step with and without the preload.
 
 `CPU per step` is the CPU time (every thread) of each kind of process per step, summed over
 the processes of that kind: for the network, from /proc every 50 ms over the middle half of
@@ -202,13 +205,13 @@ def cpu_per_step(snaps, records):
     return cpu
 
 
-def run_barrier(scenario, steps, sizes, timeout, log_dir, io=''):
+def run_barrier(scenario, steps, sizes, timeout, log_dir, io='', fork=False):
     """Run bench/barrier.py (bare, or the floor with io 'lockstep' or 'burst') in a free domain."""
     domain, lock = launch.pick_domain()
     env = netutil.ros_env(domain, log_dir)
     try:
         return barrier.run(scenario, steps, sizes['consensus'], timeout, env, io,
-                           sizes['measurement'], sizes['estimate'])
+                           sizes['measurement'], sizes['estimate'], fork=fork)
     finally:
         # Its processes end by os._exit: their shared memory stays (cmdf-launch cleans its own).
         clean_shm(env)
@@ -253,12 +256,13 @@ def measure(row, path, scenario, sizes, a, baselines, tmp):
                                                           tmp, auth, checkout)
             if mode == 'lockstep':
                 row[f'first_s_{name}'] = first
-    for mode in ('lockstep', 'burst'):
-        floor = run_barrier(scenario, a.steps, sizes, a.timeout, tmp, mode)
+    # The lockstep floor starts as cmdf-launch does (forks of a process that has imported
+    # the messages), the burst floor as with --no-preload (new interpreters): two first steps.
+    for mode, fork in (('lockstep', True), ('burst', False)):
+        floor = run_barrier(scenario, a.steps, sizes, a.timeout, tmp, mode, fork)
         row['floor_' + mode], row['cpu_floor_' + mode] = (floor['steps_per_s'],
                                                           floor['cpu_ms_per_step'])
-        if mode == 'lockstep':
-            row['first_s_floor'] = floor['first_s']
+        row['first_s_floor' + ('' if fork else '_no_preload')] = floor['first_s']
     after = run_barrier(scenario, a.steps, sizes, a.timeout, tmp)
     bare = 0.5 * (before['steps_per_s'] + after['steps_per_s'])
     row.update(bare=bare, bare_runs=[before['steps_per_s'], after['steps_per_s']],
@@ -292,7 +296,8 @@ def print_row(label, row, baselines):
           f'{row["floor_lockstep"]:7.1f} ({row["ratio_floor_lockstep"]:.2f}) | burst '
           f'{row["floor_burst"]:7.1f} ({row["ratio_floor_burst"]:.2f}) | network / floor: '
           f'lockstep {row["of_floor_lockstep"]:.2f}, burst {row["of_floor_burst"]:.2f} | '
-          f'first step {row["first_s_floor"]:.2f} s', flush=True)
+          f'first step {row["first_s_floor"]:.2f} s '
+          f'({row["first_s_floor_no_preload"]:.2f} s new interpreters)', flush=True)
     for name, key in (('bare', 'cpu_bare'), ('floor burst', 'cpu_floor_burst'),
                       ('network burst', 'cpu_burst'), ('floor lockstep', 'cpu_floor_lockstep'),
                       ('network lockstep', 'cpu_lockstep')):
@@ -342,8 +347,10 @@ def print_aims(results):
                          'above the floor, out of reach of any network of these processes '
                          'on this machine'))
             if key == 'first_s' and 'first_s_floor' in rows[0]:
-                print(f'  {"":16s} {"  the floor reaches":28s} {med("first_s_floor"):6.2f} '
-                      '(new interpreters importing rclpy only; forks can start sooner)')
+                f = med('first_s_floor')
+                print(f'  {"":16s} {"  the floor reaches":28s} {f:6.2f} (forks, as cmdf-launch '
+                      'starts its nodes): the aim is '
+                      + ('within the floor' if f <= aim else 'below the floor, out of reach'))
 
 
 def main():
