@@ -14,7 +14,9 @@ thread is forked either).
 
 A program that runs cmdf-launch in its own process (cli.main, runner.run) needs the usual
 ``if __name__ == '__main__':`` guard: multiprocessing runs the main module of the program in
-each fork (cmdf-launch's own entry points have it).
+each fork (cmdf-launch's own entry points have it). cmdf-launch as a program starts the server
+(`prestart`) before it imports the rest of itself, so that the two import at once; otherwise
+the server starts with the first child.
 
 A forked child behaves as an exec'd one for the launcher (`ForkedProcess` has the methods of
 subprocess.Popen that `children.Child` uses) and for a user: its process title is its
@@ -170,7 +172,7 @@ class Preloader:
     """Start children as forks of one fork server that has imported `PRELOAD`."""
 
     def __init__(self, modules=PRELOAD):
-        """Prepare the server (it starts with the first child)."""
+        """Prepare the server (it starts with the first child, unless `prestart` ran)."""
         try:
             import setproctitle  # noqa: F401 - checked here, used in the children
         except ImportError as exc:
