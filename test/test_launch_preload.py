@@ -139,3 +139,61 @@ def test_the_server_outlives_a_group_signal_and_leaves_the_launcher_as_it_was(tm
         assert child.wait(30) == -signal.SIGTERM
     finally:
         sys.path.remove(str(tmp_path))
+
+
+@pytest.mark.parametrize('argv', [['x.yaml', '--no-preload'], ['x.yaml', '--no-pre'], ['-h'],
+                                  ['--he'], ['x.yaml', '--help']])
+def test_prestart_starts_no_server_when_the_options_ask_for_none(argv):
+    """--no-preload and --help, also as the prefixes argparse takes, start nothing."""
+    from multiprocessing import forkserver
+    assert preload.prestart(argv) is False
+    assert forkserver._forkserver._forkserver_pid is None
+
+
+def test_stop_server_ends_a_server_that_is_still_importing(tmp_path):
+    """Stop_server after prestart: the server is gone (killed, reaped), not left importing."""
+    from multiprocessing import forkserver
+    mod = tmp_path / 'probe_slow.py'
+    mod.write_text('import time\ntime.sleep(30)\n')
+    sys.path.insert(0, str(tmp_path))
+    try:
+        preload.PRELOAD, saved = ('probe_slow',), preload.PRELOAD
+        assert preload.prestart(['x.yaml'])
+        pid = forkserver._forkserver._forkserver_pid
+        os.kill(pid, 0)                          # running (importing for 30 s)
+        preload.stop_server()
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+        assert forkserver._forkserver._forkserver_pid is None
+        preload.stop_server()                    # none running: nothing to do
+    finally:
+        preload.PRELOAD = saved
+        sys.path.remove(str(tmp_path))
+
+
+def test_a_launcher_that_fails_early_leaves_no_server(tmp_path):
+    """
+    cmdf-launch with a missing scenario: exit 2, and its early-started server is gone too.
+
+    Seen: the server, still importing, kept the launcher's stdout and stderr open after the
+    launcher had exited, so `$(cmdf-launch ...)` waited for it.
+    """
+    import subprocess
+    marker = f'CMDF_TEST_MARK_{os.getpid()}'
+    env = dict(os.environ, CMDF_TEST_MARK=marker)
+    with open(tmp_path / 'out', 'w') as out:
+        res = subprocess.run([sys.executable, '-m', 'cmdf_ros.tools.launch',
+                              str(tmp_path / 'missing.yaml')], env=env, stdout=out,
+                             stderr=out, timeout=60)
+    assert res.returncode == 2
+    left = []
+    for pid in filter(str.isdigit, os.listdir('/proc')):
+        try:
+            with open(f'/proc/{pid}/environ', 'rb') as f, open(f'/proc/{pid}/cmdline') as g:
+                # Not multiprocessing's resource tracker: it imports nothing and ends on its own
+                # as soon as it sees the launcher's end of its pipe close.
+                if marker.encode() in f.read() and 'forkserver' in g.read():
+                    left.append(pid)
+        except OSError:
+            pass
+    assert left == []

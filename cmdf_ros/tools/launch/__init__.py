@@ -53,11 +53,16 @@ def main(argv=None):
     (numpy, the codecs, the scenario's validation: 0.3-0.4 s), so that the server's own
     imports overlap them (preload.prestart); this package imports nothing until asked.
     """
+    started = False
     if argv is None:
         from . import preload
-        preload.prestart(sys.argv[1:])
-    from .cli import main as run_cli
-    return run_cli(argv)
+        started = preload.prestart(sys.argv[1:])
+    try:
+        from .cli import main as run_cli
+        return run_cli(argv)
+    finally:
+        if started:
+            preload.stop_server()
 
 
 def __getattr__(name):

@@ -39,7 +39,8 @@ PRELOAD = ('numpy', 'yaml', 'std_msgs.msg', 'diagnostic_msgs.msg',
            'cmdf_ros.core.simulate', 'cmdf_ros.core.steady', 'cmdf_ros.protocol.consensus',
            'cmdf_ros.protocol.joins',
            'cmdf_ros.protocol.localbus', 'cmdf_ros.protocol.monitoring',
-           'cmdf_ros.protocol.startup', 'cmdf_ros.protocol.timing', 'cmdf_ros.tools.launch',
+           'cmdf_ros.protocol.record', 'cmdf_ros.protocol.startup', 'cmdf_ros.protocol.timing',
+           'cmdf_ros.tools.launch', 'cmdf_ros.tools.launch.children',
            __name__, 'cmdf_ros.tools.launch.warm')
 """
 What the server imports: everything the nodes import except rclpy, rcl and DDS (numpy,
@@ -148,24 +149,48 @@ class ForkedProcess:
 
 def prestart(argv):
     """
-    Start the fork server now, unless `argv` (cmdf-launch's options) says --no-preload.
+    Start the fork server now, unless `argv` (cmdf-launch's options) asks for none; True if so.
 
     cmdf-launch as a program calls this before it imports the rest of itself: the server's
-    imports (0.6-0.7 s on a core) then overlap the launcher's own and its validation of the
+    imports (0.3-0.7 s on a core) then overlap the launcher's own and its validation of the
     scenario, instead of following them. Preloader finds it running; without setproctitle
-    nothing starts here (Preloader says what is missing).
+    nothing starts here (Preloader says what is missing). `stop_server` ends it.
     """
-    if '--no-preload' in argv or '-h' in argv or '--help' in argv:
-        return
+    # argparse takes any unambiguous prefix of an option: --no-p is --no-preload.
+    if '-h' in argv or any(len(a) >= n and option.startswith(a) for a in argv
+                           for option, n in (('--no-preload', 6), ('--help', 3))):
+        return False
     try:
         import setproctitle  # noqa: F401 - checked here, used in the children
     except ImportError:
-        return
+        return False
     from multiprocessing import forkserver
 
     multiprocessing.get_context('forkserver').set_forkserver_preload(list(PRELOAD))
     with _server_start():
         forkserver.ensure_running()
+    return True
+
+
+def stop_server():
+    """
+    End the fork server at once (after the children, or when cmdf-launch started none).
+
+    It would end when this process does, but only between two requests: one still importing
+    `PRELOAD` (an error exit right after `prestart`) held the launcher's stdout and stderr,
+    which it inherited, open for up to 0.7 s more. It ignores SIGTERM (see _SERVER_IGNORES).
+    """
+    from multiprocessing import forkserver
+
+    server = forkserver._forkserver     # the module's one server; no public way to stop it
+    pid = getattr(server, '_forkserver_pid', None)
+    if pid is None:
+        return
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    server._stop()
 
 
 class Preloader:
