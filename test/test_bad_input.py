@@ -233,6 +233,9 @@ def test_every_broken_scenario_through_every_executable(tmp_path):
     ('monitor', ['-p', 'sigma_f_rtol:=-1.0'], 'sigma_f_rtol'),
     ('monitor', ['-p', 'diagnostics_period:=0.0'], 'diagnostics_period'),
     ('monitor', ['-p', 'record:=/nonexistent/dir/r.jsonl'], 'record'),
+    # Within the largest lag (2) of core.consistency.ConsistencyMonitor: refused at the start,
+    # not when the monitor makes its checks after its ready flag (test_datacheck: the same).
+    ('monitor', ['-p', 'consistency_window:=2'], 'consistency_window: must be 0 (none) or >= 3'),
     ('sensor_group', ['-p', 'round_deadline:=-2.0'], 'round_deadline: must be -1 (auto)'),
     ('sensor_group', ['-p', 'steps:=x'], 'steps'),
     ('sensor', ['-p', 'sensor_id:=1', '-p', 'auth_key_file:=/nonexistent/key'],

@@ -172,3 +172,19 @@ def test_monitor_core_warns_from_the_innovations(factor):
     else:
         assert messages[2][0] == codec.WARN and 'larger than predicted' in messages[2][1]
         assert all(messages[i][0] == codec.OK for i in messages if i != 2), messages
+
+
+def test_the_monitor_refuses_exactly_the_windows_the_consistency_check_cannot_take():
+    """consistency_window is checked with the parameters (the checks are made after the start)."""
+    from cmdf_ros.core.consistency import ConsistencyMonitor
+    from cmdf_ros.nodes.monitor_params import _window
+
+    s = load_scenario(os.path.join(SCENARIOS, 'case1.yaml'))
+    for window in range(1, 8):
+        try:
+            ConsistencyMonitor(s, window=window)
+            takes = True
+        except ValueError:
+            takes = False
+        assert (_window(window) is None) == takes, window
+    assert _window(0) is None                   # 0: no consistency check at all

@@ -31,7 +31,6 @@ from .. import codec
 from ..core.errors import NotStabilisableError
 from ..core.steady import steady_state
 from ..protocol.monitoring import MonitorCore
-from ..protocol.record import RecordWriter
 
 
 class MonitorNode(common.CmdfNode):
@@ -47,13 +46,7 @@ class MonitorNode(common.CmdfNode):
         self.scenario = scenario = self.scenario.with_L(self.L)
         self.steps = common.resolve_steps(cfg.steps, scenario)
         N, n = scenario.N, scenario.n
-        self._record = None
-        if cfg.record:
-            try:
-                self._record = RecordWriter(cfg.record)
-            except OSError as err:
-                raise common.ParamError('record', f'cannot write {cfg.record}: '
-                                        f'{err.strerror or err}') from None
+        self._record = cfg.record_writer()
         self.core = MonitorCore(
             scenario, self.steps, sigma_f_rtol=cfg.sigma_f_rtol,
             silence_timeout=cfg.silence_timeout,
@@ -65,6 +58,7 @@ class MonitorNode(common.CmdfNode):
                            for s in scenario.sensors}
         self._indices = codec.IndicesCodec(n, N)
         self._unknown = np.full((N, n, n), np.nan)
+        self._check_due = True
         qos = common.RELIABLE_ALL
         self.pub_indices = self.create_publisher(Float64MultiArray, common.INDICES_TOPIC, qos)
         self.pub_steady = self.create_publisher(Float64MultiArray, common.STEADY_TOPIC,
@@ -129,9 +123,16 @@ class MonitorNode(common.CmdfNode):
                                                       fingerprint=self.fingerprint))
         else:
             self.start_flags.ready()
-        # After the flag: they import scipy (MonitorParams.data_check).
-        self.core.check = self.cfg.data_check(self.scenario, self._log)
+        self._make_check()
         self.core.start(time.monotonic())
+
+    def _make_check(self):
+        # After the ready flag (scipy: MonitorParams.data_check), or at a sample before it.
+        self._check_due = False
+        try:
+            self.core.check = self.cfg.data_check(self.scenario, self._log)
+        except (ValueError, ImportError) as err:
+            self.abort(f'cannot make the truth-free checks: {err}')
 
     def _on_decided(self, start):
         if start.kind == 'join':
@@ -145,6 +146,8 @@ class MonitorNode(common.CmdfNode):
     # Input ----------------------------------------------------------------------------------
 
     def _on_truth(self, msg):
+        if self._check_due:
+            self._make_check()
         try:
             truth = self._truth.decode(msg)
         except codec.CodecError as err:
@@ -156,6 +159,8 @@ class MonitorNode(common.CmdfNode):
         topic = self.resolve_topic_name(common.sensor_topic(i, 'estimate'))
 
         def callback(msg):
+            if self._check_due:
+                self._make_check()
             if not self.authentic(topic, msg):
                 self.core.add_forged(i, time.monotonic())
                 return

@@ -6,6 +6,12 @@ from . import common
 from .common import param
 
 
+def _window(value):
+    # More steps than core.consistency.ConsistencyMonitor's largest lag (2); checked here, as
+    # the monitor makes its checks only after its start (data_check).
+    return None if value == 0 or value >= 3 else f'must be 0 (none) or >= 3, got {value}'
+
+
 @dataclass(frozen=True)
 class MonitorParams(common.NodeParams):
     """The monitor's parameters, read once at start."""
@@ -26,7 +32,7 @@ class MonitorParams(common.NodeParams):
                                       common.at_least(0.01))
     consistency_window: int = param(
         20, 'Steps per truth-free consistency window (NIS, autocorrelation); 0 = none.',
-        common.at_least(0))
+        _window)
     consistency_confirm: int = param(
         3, 'Rejecting windows in a row, pointing the same way, before a sensor is WARN.',
         common.at_least(1))
@@ -50,6 +56,17 @@ class MonitorParams(common.NodeParams):
            'viewer that must see the statuses of the run; it must stay: one that leaves after '
            'the first status, published while waiting, leaves the barrier shut).',
         common.at_least(0))
+
+    def record_writer(self):
+        """Return the protocol.record.RecordWriter of `record`, or None when it is empty."""
+        if not self.record:
+            return None
+        from ..protocol.record import RecordWriter
+        try:
+            return RecordWriter(self.record)
+        except OSError as err:
+            raise common.ParamError('record', f'cannot write {self.record}: '
+                                    f'{err.strerror or err}') from None
 
     def data_check(self, scenario, log):
         """
