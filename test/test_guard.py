@@ -260,3 +260,6 @@ def test_the_two_publisher_check_waits_from_the_endpoints_matching_not_the_flags
     assert NetworkGuard.duplicates_settled(node, 10.5)
     readers[0] = 0                                             # a reader lost: still settled
     assert NetworkGuard.duplicates_settled(node, 10.6)
+    # A node without a settle (sensors, monitor): settled at once, whatever has matched.
+    node = SimpleNamespace(barrier=barrier, exclusive_settle=0.0, _barrier_open=None)
+    assert NetworkGuard.duplicates_settled(node, 0.0)

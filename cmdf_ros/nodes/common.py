@@ -182,11 +182,9 @@ class CmdfNode(NetworkGuard, Node):
             # EventsExecutor may still deliver it) must not start the node twice.
             return
         now = time.monotonic()
-        # Every tick: the settle's clock starts when the endpoints match, before the flags.
-        settled = self.duplicates_settled(now)
-        if self.barrier_ready():
-            if not settled:
-                return
+        # Settled first: the settle's clock starts when the endpoints match, before the flags,
+        # and barrier_ready's name check, once true, is not asked again for names_period.
+        if self.duplicates_settled(now) and self.barrier_ready():
             self.destroy_timer(self._barrier_timer)
             self._barrier_timer = None
             if self.refuse_duplicates():

@@ -170,6 +170,8 @@ class NetworkGuard:
         opening: the plant's also waits for every node's ready flag, which says nothing of
         another node's writers, and the settle then added its 0.5 s to every start.
         """
+        if self.exclusive_settle <= 0:
+            return True
         if self._barrier_open is None:
             if not self.barrier.matched():
                 return False
