@@ -34,6 +34,7 @@ import argparse
 import json
 import os
 import resource
+import signal
 import subprocess
 import sys
 import tempfile
@@ -261,17 +262,20 @@ def _run_forked(argvs, env, timeout):
     """Run `argvs` as forks of one zygote; return their output lines."""
     with tempfile.TemporaryDirectory() as tmp:
         outs = [os.path.join(tmp, f'{i}.out') for i in range(len(argvs))]
+        # Its own process group, which its forks share: one killpg ends them all.
         z = subprocess.Popen([sys.executable, os.path.abspath(__file__), '--role', 'zygote'],
-                             env=env, stdin=subprocess.PIPE, text=True)
+                             env=env, stdin=subprocess.PIPE, text=True, start_new_session=True)
         try:
             z.stdin.write(''.join(json.dumps({'argv': argv[1:], 'env': env, 'out': out}) + '\n'
                                   for argv, out in zip(argvs, outs)))
             z.stdin.close()
             z.wait(timeout=timeout + 30)
         finally:
-            if z.poll() is None:
-                z.kill()
-                z.wait()
+            try:
+                os.killpg(z.pid, signal.SIGKILL)    # forks left by a timeout or an error
+            except ProcessLookupError:
+                pass
+            z.wait()
         lines = []
         for out in outs:
             with open(out) as f:

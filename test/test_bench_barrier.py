@@ -27,11 +27,15 @@ def case5():
     return load_scenario(netutil.scenario_path('case5')).with_L(barrier.L)
 
 
-@pytest.mark.parametrize('io', ['', 'lockstep', 'burst'])
-def test_every_process_of_the_barrier_ends_with_its_figures(case5, io, tmp_path):
+@pytest.mark.parametrize('io,fork', [('', False), ('lockstep', True), ('burst', False)])
+def test_every_process_of_the_barrier_ends_with_its_figures(case5, io, fork, tmp_path):
     with netutil.domain() as dom:
-        res = barrier.run(case5, STEPS, 14, 60.0, netutil.ros_env(dom, tmp_path), io, 7, 40)
+        res = barrier.run(case5, STEPS, 14, 60.0, netutil.ros_env(dom, tmp_path), io, 7, 40,
+                          fork=fork)
     assert res['steps_per_s'] > 0 and res['first_s'] > 0 and res['rss_mb'] > 0
+    # Forks have one parent, the zygote; new interpreters are children of this process.
+    assert (len(res['parents']) == 1 and os.getpid() not in res['parents']) if fork else (
+        res['parents'] == {os.getpid()})
     # The plant's and monitor's figures only exist when they saw all steps' samples.
     assert set(res['cpu_ms_per_step']) == ({'member'} if not io
                                            else {'member', 'plant', 'monitor'})
