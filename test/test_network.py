@@ -105,8 +105,15 @@ def test_monitor_publishes_the_offline_indices(tmp_path):
                                                str(N * steps)], env))
             procs.append(netutil.start(echo + [f'{ns}/monitor/steady', '--count', '1'], env))
             procs.append(netutil.start(echo + ['/diagnostics', '--count', '1'], env))
+            # The monitor waits for the /diagnostics reader too (the network may be done
+            # before a new interpreter has matched it: seen), and publishes no periodic status
+            # meanwhile, which the reader, --count 1, would leave after.
+            params = tmp_path / 'diag.yaml'
+            params.write_text('monitor:\n  ros__parameters:\n    diagnostics_period: 600.0\n')
             argv = netutil.launch_argv(name, steps, record, dom, timeout=RUN_TIMEOUT,
-                                       extra=['--namespace', ns, '--indices-subscribers', '1'])
+                                       extra=['--namespace', ns, '--indices-subscribers', '1',
+                                              '--diagnostics-subscribers', '1',
+                                              '--params-file', str(params)])
             procs.append(netutil.start(argv, env))
             rc, out, err = netutil.finish(procs[3], RUN_TIMEOUT + 30)
             assert rc == 0, f'cmdf-launch failed ({rc}):\n{out}\n{err}'

@@ -103,9 +103,8 @@ class MonitorNode(common.CmdfNode):
 
     def _log(self, level, text):
         if level == 'warning':
-            self.get_logger().warning(text, throttle_duration_sec=5.0)
-        else:
-            self.get_logger().info(text)
+            return self.get_logger().warning(text, throttle_duration_sec=5.0)
+        self.get_logger().info(text)
 
     def _publish_steady(self):
         try:
@@ -121,13 +120,16 @@ class MonitorNode(common.CmdfNode):
         if self.scenario.timing is None:
             self.pub_ready.publish(codec.encode_ready(codec.ROLE_MONITOR, 0,
                                                       fingerprint=self.fingerprint))
+            self._make_check()
         else:
+            self._make_check()      # before its ready step: timing keeps up with the clock
             self.start_flags.ready()
-        self._make_check()
         self.core.start(time.monotonic())
 
     def _make_check(self):
         # After the ready flag (scipy: MonitorParams.data_check), or at a sample before it.
+        if not self._check_due:
+            return
         self._check_due = False
         try:
             self.core.check = self.cfg.data_check(self.scenario, self._log)
@@ -146,8 +148,7 @@ class MonitorNode(common.CmdfNode):
     # Input ----------------------------------------------------------------------------------
 
     def _on_truth(self, msg):
-        if self._check_due:
-            self._make_check()
+        self._make_check()
         try:
             truth = self._truth.decode(msg)
         except codec.CodecError as err:
@@ -159,8 +160,7 @@ class MonitorNode(common.CmdfNode):
         topic = self.resolve_topic_name(common.sensor_topic(i, 'estimate'))
 
         def callback(msg):
-            if self._check_due:
-                self._make_check()
+            self._make_check()
             if not self.authentic(topic, msg):
                 self.core.add_forged(i, time.monotonic())
                 return
