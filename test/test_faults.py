@@ -257,11 +257,17 @@ def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path, steps, ex
     has2 = [r['k'] for r in merged if '2' in r['estimates']]
     back = [k for k in has2 if k > 8]
     assert back, f'sensor 2 never rejoined:\n{err}'
-    first = back[0]
-    assert back == list(range(first, steps + 1))
-    assert [k for k in has2 if k < first] == list(range(1, 8))
-    rejoin = merged[first - 1]['estimates']['2']['rejoin']
-    assert rejoin[0] in (1, 3) and rejoin[1] == first - 1, rejoin
+    assert [k for k in has2 if k < back[0]] == list(range(1, 8))
+    # Every stretch of its estimates after the kill starts with an exact rejoin from a
+    # neighbour: the restart's, and, on a starved machine, a catch-up's (a rejoined sensor
+    # that fell more than catch_up steps behind the others skips to them: NETWORK.md, Left
+    # behind; seen once in CI). The checks below count from the last one.
+    starts = [k for a, k in enumerate(back) if a == 0 or back[a - 1] != k - 1]
+    for k in starts:
+        rejoin = merged[k - 1]['estimates']['2']['rejoin']
+        assert rejoin[0] in (1, 3) and rejoin[1] == k - 1, (k, rejoin)
+    first = starts[-1]
+    assert back[back.index(first):] == list(range(first, steps + 1))
     for r in records:
         for key, e in r['estimates'].items():
             assert np.all(np.isfinite(e['x'])) and np.all(np.isfinite(e['sigma_f']))
@@ -271,7 +277,7 @@ def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path, steps, ex
     # Its first estimates may come after the monitor handed their steps out (in lockstep the
     # network runs on while it initialises, and it catches up from its buffers): count from
     # the first one in time.
-    live = min(r['k'] for r in records if r['k'] > 8 and '2' in r['estimates'])
+    live = min(r['k'] for r in records if r['k'] >= first and '2' in r['estimates'])
     bound = live + 3
     for r in records[bound - 1:]:
         for key, e in r['estimates'].items():
@@ -288,7 +294,7 @@ def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path, steps, ex
         assert not final_diag[key]['message'].startswith('degraded'), final_diag[key]
     assert any(s['message'].startswith('degraded') for d in diags for s in d['status']
                if s['hardware_id'] == 'sensor_1')
-    print(f'sensor 2 back at step {first}, from {rejoin}, in time from step {live}; '
+    print(f'sensor 2 back at steps {starts}, in time from step {live}; '
           f'full consensus by step {bound}')
 
 
