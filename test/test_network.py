@@ -110,7 +110,8 @@ def test_monitor_publishes_the_offline_indices(tmp_path):
             # meanwhile, which the reader, --count 1, would leave after.
             params = tmp_path / 'diag.yaml'
             # Fully qualified: a bare 'monitor:' matches a monitor in / only (seen in CI).
-            params.write_text(f'{ns}/monitor:\n  ros__parameters:\n    diagnostics_period: 600.0\n')
+            params.write_text(f'{ns}/monitor:\n  ros__parameters:\n'
+                              '    diagnostics_period: 600.0\n')
             argv = netutil.launch_argv(name, steps, record, dom, timeout=RUN_TIMEOUT,
                                        extra=['--namespace', ns, '--indices-subscribers', '1',
                                               '--diagnostics-subscribers', '1',
