@@ -130,6 +130,11 @@ def run(args, checked, stream=None):
             faults.outside_deaths(children, done > 0)
             faults.poll(children, env, run_dir)
             failed = _failed(children, faults)
+            if failed and done > 0:
+                # A sensor that died between the two looks is a fault too, not a failure (CI:
+                # a SIGKILL from outside at step 15 ended the run).
+                faults.outside_deaths(children, True)
+                failed = _failed(children, faults)
             if failed:
                 progress.close()
                 for c in failed:
