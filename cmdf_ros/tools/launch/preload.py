@@ -161,12 +161,11 @@ def prestart(argv):
                            for option, n in (('--no-preload', 6), ('--help', 3))):
         return False
     try:
-        import setproctitle  # noqa: F401 - checked here, used in the children
-    except ImportError:
+        Preloader(PRELOAD)          # checks setproctitle, sets the server's preload
+    except PreloadError:
         return False
     from multiprocessing import forkserver
 
-    multiprocessing.get_context('forkserver').set_forkserver_preload(list(PRELOAD))
     with _server_start():
         forkserver.ensure_running()
     return True

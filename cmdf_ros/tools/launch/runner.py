@@ -127,14 +127,13 @@ def run(args, checked, stream=None):
                 for c in niced:
                     c.renice(MONITOR_NICE)
                 niced = []
-            faults.outside_deaths(children, done > 0)
             faults.poll(children, env, run_dir)
+            # One look at who ended: of those, sensors that died after the start are faults
+            # (a look of its own let a death between the two end the run: CI, a SIGKILL from
+            # outside at step 15).
             failed = _failed(children, faults)
-            if failed and done > 0:
-                # A sensor that died between the two looks is a fault too, not a failure (CI:
-                # a SIGKILL from outside at step 15 ended the run).
-                faults.outside_deaths(children, True)
-                failed = _failed(children, faults)
+            faults.outside_deaths(failed, done > 0)
+            failed = [c for c in failed if not c.killed]
             if failed:
                 progress.close()
                 for c in failed:
