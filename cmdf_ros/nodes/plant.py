@@ -73,9 +73,7 @@ class PlantNode(common.CmdfNode):
 
     gives_up_for_all = True
     # The plant starts the network: a moment for another plant's writers to be discovered.
-    # Measured beside a running case5 network: a second plant saw the first one's writer 0-41
-    # ms after its own endpoints had matched (5 runs); 0.25 s leaves a margin of six.
-    exclusive_settle = 0.25
+    exclusive_settle = 0.5
 
     def __init__(self):
         """Declare parameters, load the scenario, seed the plant, create endpoints."""
