@@ -105,13 +105,14 @@ def test_monitor_publishes_the_offline_indices(tmp_path):
                                                str(N * steps)], env))
             procs.append(netutil.start(echo + [f'{ns}/monitor/steady', '--count', '1'], env))
             procs.append(netutil.start(echo + ['/diagnostics', '--count', '1'], env))
-            # The monitor waits for the /diagnostics reader too (the network may be done
-            # before a new interpreter has matched it: seen), and publishes no periodic status
-            # meanwhile, which the reader, --count 1, would leave after.
+            # The monitor waits for the /diagnostics and monitor/steady readers too (the
+            # network may be done before a new interpreter has matched them: seen in CI for
+            # both, latched or not), and publishes no periodic status meanwhile, which the
+            # reader, --count 1, would leave after.
             params = tmp_path / 'diag.yaml'
             # Fully qualified: a bare 'monitor:' matches a monitor in / only (seen in CI).
             params.write_text(f'{ns}/monitor:\n  ros__parameters:\n'
-                              '    diagnostics_period: 600.0\n')
+                              '    diagnostics_period: 600.0\n    steady_subscribers: 1\n')
             argv = netutil.launch_argv(name, steps, record, dom, timeout=RUN_TIMEOUT,
                                        extra=['--namespace', ns, '--indices-subscribers', '1',
                                               '--diagnostics-subscribers', '1',
@@ -123,8 +124,10 @@ def test_monitor_publishes_the_offline_indices(tmp_path):
         finally:
             for p in procs:
                 netutil.stop(p)
-    for erc, eout, eerr in echoed:
-        assert erc == 0, f'cmdf-echo failed ({erc}): {eerr}'
+    topics = ('monitor/indices', 'monitor/steady', '/diagnostics')
+    for topic, (erc, eout, eerr) in zip(topics, echoed):
+        got = len(netutil.yaml_docs(eout))
+        assert erc == 0, f'cmdf-echo of {topic} failed ({erc}), {got} messages: {eerr}'
     msgs = netutil.yaml_docs(echoed[0][1])
     assert len(msgs) == N * steps
     rec = index_recursion(scenario, steps)

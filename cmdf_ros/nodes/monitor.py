@@ -9,7 +9,7 @@ diagnostic_msgs/DiagnosticStatus per sensor on /diagnostics every ``diagnostics_
 seconds, at once when a sensor gets worse, and at the end (OK; WARN when overconfident or
 degraded; ERROR when silent, inconsistent or numerically unhealthy; STALE before the first
 step), and, with ``record`` set, one JSON line per step (protocol.record). The steady states
-and trace bounds of core.steady go out once on the latched ``monitor/steady``.
+and trace bounds of core.steady go out once, at the start, on the latched ``monitor/steady``.
 
 From the innovations alone (no truth, no actual covariances; protocol.datacheck) it checks
 every ``consistency_window`` steps whether each sensor's innovations agree with its nominal
@@ -39,7 +39,7 @@ class MonitorNode(common.CmdfNode):
     gives_up_for_all = True
 
     def __init__(self):
-        """Declare parameters, load the scenario, publish the steady states, wait for data."""
+        """Declare parameters, load the scenario, compute the steady states, wait for data."""
         super().__init__('monitor', MonitorParams)
         cfg = self.cfg
         self.L = common.resolve_L(cfg.consensus_rounds, self.scenario)
@@ -78,7 +78,7 @@ class MonitorNode(common.CmdfNode):
         subs = [self.create_subscription(Float64MultiArray, common.sensor_topic(i, 'estimate'),
                                          self._estimate_callback(i), qos, raw=True)
                 for i in self.core.ids]
-        self._publish_steady()
+        self._steady_msg = self._steady_message()
         self.exclusive = [(common.sensor_topic(i, 'estimate'), True) for i in self.core.ids]
         if scenario.timing is None:
             self.barrier.expect(common.TRUTH_TOPIC, sub_truth.get_publisher_count, 1)
@@ -89,10 +89,9 @@ class MonitorNode(common.CmdfNode):
             self.start_flags = StartFlags(self, scenario.timing, N, 0, self._on_decided)
         for i, sub in zip(self.core.ids, subs):
             self.barrier.expect(common.sensor_topic(i, 'estimate'), sub.get_publisher_count, 1)
-        self.barrier.expect(common.INDICES_TOPIC + ' readers',
-                            self.pub_indices.get_subscription_count, cfg.indices_subscribers)
-        self.barrier.expect(common.DIAGNOSTICS_TOPIC + ' readers',
-                            self.pub_diag.get_subscription_count, cfg.diagnostics_subscribers)
+        for pub, count in ((self.pub_indices, cfg.indices_subscribers), (self.pub_steady,
+                           cfg.steady_subscribers), (self.pub_diag, cfg.diagnostics_subscribers)):
+            self.barrier.expect(pub.topic_name + ' readers', pub.get_subscription_count, count)
         self.wait_for_start(cfg.ready_timeout)
         self.wall_timer(cfg.diagnostics_period, self._on_diag_timer)
         # A step settled on the neighbours' evidence goes out when its grace has passed, even
@@ -106,17 +105,18 @@ class MonitorNode(common.CmdfNode):
             return self.get_logger().warning(text, throttle_duration_sec=5.0)
         self.get_logger().info(text)
 
-    def _publish_steady(self):
+    def _steady_message(self):
         try:
             result = steady_state(self.scenario)
         except NotStabilisableError as err:
             self.get_logger().warning(f'no steady state: {err}')
             result = None
-        self.pub_steady.publish(codec.SteadyCodec(self.scenario.N, self.scenario.n)
-                                .encode(result))
+        return codec.SteadyCodec(self.scenario.N, self.scenario.n).encode(result)
 
     def on_start(self, now):
         """Tell the plant (or the timing sensors) the monitor is ready; count silence from now."""
+        # Sent only now: a steady_subscribers reader that took it would leave the barrier shut.
+        self.pub_steady.publish(self._steady_msg)
         if self.scenario.timing is None:
             self.pub_ready.publish(codec.encode_ready(codec.ROLE_MONITOR, 0,
                                                       fingerprint=self.fingerprint))

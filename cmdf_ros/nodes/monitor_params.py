@@ -51,6 +51,10 @@ class MonitorParams(common.NodeParams):
     indices_subscribers: int = param(
         0, 'Subscribers monitor/indices must have matched before the monitor reports ready '
            '(lets a test or recorder see step 1).', common.at_least(0))
+    steady_subscribers: int = param(
+        0, 'Subscribers monitor/steady must have matched before the monitor reports ready (it '
+           'is latched, but a reader that has not found the monitor when a short run ends gets '
+           'nothing).', common.at_least(0))
     diagnostics_subscribers: int = param(
         0, 'Subscribers /diagnostics must have matched before the monitor reports ready (a '
            'viewer that must see the statuses of the run; it must stay: one that leaves after '

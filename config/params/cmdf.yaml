@@ -33,6 +33,7 @@ monitor:
     silence_timeout: 5.0
     diagnostics_period: 1.0
     indices_subscribers: 0
+    steady_subscribers: 0
     consistency_window: 20     # steps per truth-free consistency window (>= 3; 0 = none)
     consistency_confirm: 3     # rejecting windows in a row before WARN (and to clear it)
     identify_every: 0          # identify Q, R_i from the innovations every M steps (0 = never)
