@@ -419,11 +419,15 @@ def test_a_sensor_killed_from_outside_is_a_fault_not_the_end(tmp_path, restart):
     else:
         assert 'restarted sensor 3' in err
         assert '3' in records[-1]['estimates'], 'sensor 3 did not come back'
-    for r in records:
+    # The dead sensor's neighbours are late by about a deadline in the step of the kill; on a
+    # loaded host the step can be handed out before they report (seen in CI), and their
+    # estimates are then in the record as late ones (NETWORK.md, A dead sensor is ERROR).
+    merged = _merge_late(records)
+    for r in merged:
         for e in r['estimates'].values():
             assert np.all(np.isfinite(e['x'])) and np.all(np.isfinite(e['sigma_f']))
-        assert set(r['estimates']) >= {'1', '2', '4', '5', '6'}
-    _check_indices(records, _offline(scenario, _merge_late(records)))
+        assert set(r['estimates']) >= {'1', '2', '4', '5', '6'}, r['k']
+    _check_indices(records, _offline(scenario, merged))
     table = json.loads(out)
     row3 = next(row for row in table['sensors'] if row['id'] == 3)
     assert 'died' in row3['faults']
