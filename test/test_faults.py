@@ -322,17 +322,19 @@ def test_sensor_killed_mid_step(tmp_path, rnd):
                 'neighbours') in plant_log, plant_log[-2000:]
         assert 'within 1 s' not in plant_log, plant_log[-2000:]
     assert [r['k'] for r in records] == list(range(1, steps + 1))
-    for r in records:
+    # As in the SIGKILL test below: the neighbours' estimates of step 10 may come late.
+    merged = _merge_late(records)
+    for r in merged:
         present = sorted(int(key) for key in r['estimates'])
         assert present == ([1, 2, 3, 4, 5, 6] if r['k'] < 10 else [1, 2, 4, 5, 6]), r['k']
         for key, e in r['estimates'].items():
             assert np.all(np.isfinite(e['x'])) and np.all(np.isfinite(e['sigma_f']))
             if r['k'] > 10:
                 assert e['coefficients'][2] == 0.0, (r['k'], key)
-    at10 = records[9]['estimates']
+    at10 = merged[9]['estimates']
     for key in ('2', '4'):
         assert at10[key]['coefficients'][2] > 0.0, at10[key]['coefficients']
-    _check_indices(records, _offline(scenario, records))
+    _check_indices(records, _offline(scenario, merged))
     delay = _time_to_error(err, diags, 3)
     # After the last round: the plant's deadline, then the neighbours' in step 11.
     assert delay < (2 if rnd == 1 else 4) * DEADLINE, delay
