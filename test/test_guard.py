@@ -4,8 +4,9 @@ One network, one scenario, one node per role: fingerprints, duplicates, giving u
 - core.fingerprint names the part of two scenarios that differs (unit tests);
 - a sensor started with another R_nominal: the plant stops every node, naming the sensor and
   the part; every process exits with status 1 (real processes over DDS);
-- a second plant started beside a running network refuses to start, naming both nodes, and
-  the network finishes undisturbed;
+- a second plant started beside a running network refuses to start (the sensors' flags say
+  the network runs), and the network finishes undisturbed; a second writer of a measurement
+  topic there before the network makes the plant refuse, naming both nodes;
 - a plant that gives up at its start barrier takes the sensors and the monitor with it: no
   process is left behind;
 - a tool reading every estimate topic does not stand in for the missing monitor: the
@@ -125,8 +126,10 @@ def test_a_second_plant_is_refused_and_the_network_runs_on(tmp_path):
                 if p is not None:
                     netutil.stop(p)
     assert rc2 == 1, err2
-    assert ('not starting: /s1/measurement has 2 publishers at the start: nodes /plant and '
-            '/plant') in err2, err2
+    # Decided by the sensors' latched flags (started), not by whether the second plant has
+    # discovered the first one's writers yet (in CI, on a loaded host, it had not in 0.25 s).
+    assert re.search(r'not starting: a network runs here already: sensor \d+ has had the '
+                     r'measurement of step \d+ \(its ready flag\)', err2), err2
     assert rc == 0, f'{out}\n{err}'
     rows = netutil.read_record(record)
     assert [r['k'] for r in rows] == list(range(1, steps + 1))
@@ -208,6 +211,59 @@ def test_a_tool_on_the_estimates_does_not_stand_in_for_the_monitor(tmp_path):
         assert re.search(rf's{i}/estimate \([2-9]/2; not yet the monitor\)', err), (
             name, err[-800:])
         assert 'ready after' not in err, (name, err[-800:])
+
+
+STRAY = """
+import sys, time
+import rclpy
+from cmdf_ros.nodes.common import RELIABLE_ALL
+from std_msgs.msg import Float64MultiArray
+rclpy.init()
+node = rclpy.create_node('stray')
+pub = node.create_publisher(Float64MultiArray, 's1/measurement', RELIABLE_ALL)
+print('up', flush=True)
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.1)
+"""
+
+
+@pytest.mark.network
+def test_a_second_publisher_at_the_start_is_refused_naming_both(tmp_path):
+    """
+    Another writer of s1/measurement, there before the network: the network does not start.
+
+    No sensor has measured anything, so no flag says a network runs: the two-publisher check
+    (the plant's, at the end of its settle, or sensor 1's) names both nodes; no step is taken.
+    """
+    path = netutil.scenario_path('case5')
+    timeout = ['-p', 'ready_timeout:=8.0']
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        procs = {'stray': netutil.start([sys.executable, '-c', STRAY, '40'], env)}
+        try:
+            assert procs['stray'].stdout.readline().strip() == 'up'
+            procs['plant'] = netutil.start(_node('plant', path, 'plant', *timeout), env)
+            # The plant has had seconds to discover the stray (a participant that is there
+            # already is not always discovered by a new one within 0.5 s of its endpoints
+            # matching others: seen, the network then ran); sensor 1 may see it first.
+            time.sleep(3.0)
+            procs['monitor'] = netutil.start(_node('monitor', path, 'monitor', *timeout), env)
+            for i in range(1, 6):
+                procs[f'sensor_{i}'] = netutil.start(
+                    _node('sensor', path, f'sensor_{i}', '-p', f'sensor_id:={i}', *timeout),
+                    env)
+            done = _finish_all({k: procs[k] for k in ('plant', 'sensor_1')}, 30)
+        finally:
+            for p in procs.values():
+                netutil.stop(p)
+    rc, _, err = done['plant']
+    assert rc == 1 and 'ready after' not in err, err[-800:]
+    # The other writer's node may not be named yet in sensor 1's graph (_NODE_NAME_UNKNOWN_).
+    refusal = r'not starting: /s1/measurement has 2 publishers at the start: nodes \S+ and /stray'
+    assert any(re.search(refusal, done[name][2]) for name in ('plant', 'sensor_1')), {
+        name: done[name][2][-400:] for name in ('plant', 'sensor_1')}
+    assert 'a network runs here already' not in err, err[-800:]
 
 
 def test_a_failed_publish_is_logged_not_a_crash():

@@ -75,7 +75,8 @@ ready         header: 4, fingerprint: P                         role 1..2, sende
 - ``ready.role`` is 1 for a sensor (sender = its id), 2 for the monitor (sender = 0).
 - ``ready.ready_step`` is the earliest step the sender could start at in a time-triggered
   network (0 otherwise); ``ready.started`` is the step the network started at as the sender
-  knows it (0 before it started). `decode_ready` returns a `Ready`.
+  knows it (0 before it started; in plant mode a sensor's first measured step, which it
+  sends again once it has one). `decode_ready` returns a `Ready`.
 
 Decoding validates the number and labels of the segments, their sizes against the receiver's
 scenario, the header values, the expected sender and that every value is finite, and raises

@@ -356,7 +356,8 @@ class Ready(NamedTuple):
     A ready flag: who sent it, and what it knows of the start.
 
     ready_step: the earliest step the sender could start at in a time-triggered network (0
-    otherwise); started: the step the network started at as the sender knows it (0 before);
+    otherwise); started: the step the network started at as the sender knows it (0 before;
+    in plant mode a sensor's first measured step);
     fingerprint: core.fingerprint of the sender's scenario (() when it sent none).
     """
 

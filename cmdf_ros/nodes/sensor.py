@@ -118,6 +118,10 @@ class SensorNode(RejoinMixin, common.CmdfNode):
         if self.timing is None:
             self.pub_ready = self.create_publisher(Float64MultiArray, common.READY_TOPIC,
                                                    common.LATCHED)
+            # The first measured step, once known; the flag says it (`started`), so that a
+            # second plant refuses a running network at once (nodes.plant, refuse_duplicates).
+            self._first_step = None
+            self._flag_said = None      # None: no flag yet; False: ready; True: started too
             # raw=True: the codec checks and cuts the serialized bytes itself, several times
             # cheaper than rclpy building a message object with its dims for each sample.
             self.sub_measurement = self.create_subscription(
@@ -206,9 +210,15 @@ class SensorNode(RejoinMixin, common.CmdfNode):
         if self.timing is not None:
             self.start_flags.ready()
             return
-        self.pub_ready.publish(codec.encode_ready(codec.ROLE_SENSOR, self.sensor_id,
-                                                  fingerprint=self.fingerprint))
+        self._say_ready()
         self._begin_steps()
+
+    def _say_ready(self):
+        started = self._first_step or 0
+        self.pub_ready.publish(codec.encode_ready(codec.ROLE_SENSOR, self.sensor_id,
+                                                  started=started,
+                                                  fingerprint=self.fingerprint))
+        self._flag_said = started > 0
 
     def _on_ready(self, step):
         # Neighbours that decide first may send round 0 of the first step before this one
@@ -268,6 +278,10 @@ class SensorNode(RejoinMixin, common.CmdfNode):
                                       throttle_duration_sec=5.0)
             return
         driver.on_measurement(meas.step, meas.y)
+        if self._first_step is None:
+            self._first_step = meas.step
+            if self._flag_said is False:
+                self._say_ready()
         self._after_measurement()
 
     def _round_callback(self, j):
