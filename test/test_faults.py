@@ -268,7 +268,7 @@ def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path, steps, ex
         assert rejoin[0] in (1, 3) and rejoin[1] == k - 1, (k, rejoin)
     first = starts[-1]
     assert back[back.index(first):] == list(range(first, steps + 1))
-    for r in records:
+    for r in merged:                # the neighbours' estimates of step 8 may come late
         for key, e in r['estimates'].items():
             assert np.all(np.isfinite(e['x'])) and np.all(np.isfinite(e['sigma_f']))
             if key != '2' or r['k'] != 8:
@@ -279,23 +279,50 @@ def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path, steps, ex
     # the first one in time.
     live = min(r['k'] for r in records if r['k'] >= first and '2' in r['estimates'])
     bound = live + 3
-    for r in records[bound - 1:]:
-        for key, e in r['estimates'].items():
-            assert np.abs(np.array(e['coefficients']) - WL[int(key) - 1]).max() < 1e-12, (
-                r['k'], key, e['coefficients'])
-    at_bound = records[bound - 1]['estimates']
-    final = records[-1]['estimates']
-    for key in final:
-        assert final[key]['counters']['degraded'] == at_bound[key]['counters']['degraded']
-    # Its neighbours were degraded while it was away, and are not any more: no WARN for good.
-    assert at_bound['1']['counters']['degraded'] > 0
+    stretches = _off_consensus(merged[bound - 2:], WL)
+    # Its neighbours were degraded while it was away, and are not any more: no WARN for good
+    # (unless a stall came less than fault_hold before the end).
+    assert records[bound - 1]['estimates']['1']['counters']['degraded'] > 0
     final_diag = {s['hardware_id']: s for s in diags[-1]['status']}
-    for key in ('sensor_1', 'sensor_3'):
-        assert not final_diag[key]['message'].startswith('degraded'), final_diag[key]
+    if not stretches or records[stretches[-1][1] - 1]['stamp'] + FAULT_HOLD + 1.0 < (
+            records[-1]['stamp']):
+        for key in ('sensor_1', 'sensor_3'):
+            assert not final_diag[key]['message'].startswith('degraded'), final_diag[key]
     assert any(s['message'].startswith('degraded') for d in diags for s in d['status']
                if s['hardware_id'] == 'sensor_1')
     print(f'sensor 2 back at steps {starts}, in time from step {live}; '
-          f'full consensus by step {bound}')
+          f'full consensus by step {bound}; later stalls over the deadline: {stretches}')
+
+
+def _off_consensus(records, WL):
+    """
+    Return the [first, last] steps after records[0] that are off full consensus (C != W^L).
+
+    Full consensus and no degraded counter moving, except in short stretches that a missed
+    round deadline explains: on a starved host a sensor can stall for longer than the 0.3 s
+    deadline (CI: once at step 319 of 1500, in lockstep); its neighbours then go without it
+    (their degraded counters move in that step: NETWORK.md, Liveness) and are back in full
+    consensus within a few steps. Asserts that each stretch begins with a counter moving,
+    that it is short, and that they are rare (not a drift back into degradation).
+    """
+    stretches = []
+    prev = records[0]['estimates']
+    for r in records[1:]:
+        est = r['estimates']
+        full = all(np.abs(np.array(e['coefficients']) - WL[int(key) - 1]).max() < 1e-12
+                   for key, e in est.items())
+        moved = sorted(key for key, e in est.items() if key in prev and e['counters'][
+            'degraded'] != prev[key]['counters']['degraded'])
+        if not full or moved:
+            if stretches and stretches[-1][1] >= r['k'] - 3:
+                stretches[-1][1] = r['k']
+            else:
+                assert moved, (r['k'], 'off W^L without a degraded round', est)
+                stretches.append([r['k'], r['k']])
+        prev = est
+    assert all(last - first < 5 for first, last in stretches), stretches
+    assert len(stretches) <= 3, stretches
+    return stretches
 
 
 @pytest.mark.parametrize('rnd', [1, 2], ids=['mid-step', 'after-its-last-round'])
