@@ -243,8 +243,9 @@ def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path, steps, ex
 
     Its first estimate names the neighbour it started from; within 3 steps of its first
     estimate that the monitor gets in time every sensor reports C = W^L again and no degraded
-    counter moves any more; estimates and indices equal the offline replay throughout, the
-    restarted sensor's included.
+    counter moves any more, except in at most 3 stretches of under 5 steps, each begun by a
+    degraded round (a stall over the round deadline on a starved host: _off_consensus);
+    estimates and indices equal the offline replay throughout, the restarted sensor's included.
     """
     name = 'cv2d'
     scenario = load_scenario(netutil.scenario_path(name))
@@ -282,7 +283,7 @@ def test_restarted_sensor_rejoins_and_full_consensus_returns(tmp_path, steps, ex
     stretches = _off_consensus(merged[bound - 2:], WL)
     # Its neighbours were degraded while it was away, and are not any more: no WARN for good
     # (unless a stall came less than fault_hold before the end).
-    assert records[bound - 1]['estimates']['1']['counters']['degraded'] > 0
+    assert merged[bound - 1]['estimates']['1']['counters']['degraded'] > 0
     final_diag = {s['hardware_id']: s for s in diags[-1]['status']}
     if not stretches or records[stretches[-1][1] - 1]['stamp'] + FAULT_HOLD + 1.0 < (
             records[-1]['stamp']):

@@ -104,19 +104,21 @@ def test_a_sensor_with_another_scenario_stops_every_node(tmp_path):
 
 @pytest.mark.network
 def test_a_second_plant_is_refused_and_the_network_runs_on(tmp_path):
-    """A plant started beside a running network exits 1 naming both; the run completes."""
+    """A plant started beside a running network exits 1 at once (a sensor's flag); it runs on."""
     steps = 120
     record = tmp_path / 'rec.jsonl'
     with netutil.domain() as dom:
         env = netutil.ros_env(dom, tmp_path / 'log')
+        # Sensor 5 dies at step 5: its latched flag goes with it, so a second plant's barrier
+        # would never open (and giving up would stop every node): it must refuse at once.
         argv = netutil.launch_argv('case5', steps, record, dom, timeout=150,
-                                   extra=['--mode', 'rate', '--rate', '20'])
+                                   extra=['--mode', 'rate', '--rate', '20', '--kill', '5@5'])
         launch = netutil.start(argv, env)
         second = None
         try:
             end = time.monotonic() + 60
             while time.monotonic() < end and not (
-                    os.path.exists(record) and os.path.getsize(record) > 0):
+                    os.path.exists(record) and len(record.read_text().splitlines()) >= 10):
                 time.sleep(0.2)
             second = netutil.start(_node('plant', netutil.scenario_path('case5'), 'plant'), env)
             rc2, _, err2 = netutil.finish(second, 60)
@@ -128,14 +130,17 @@ def test_a_second_plant_is_refused_and_the_network_runs_on(tmp_path):
     assert rc2 == 1, err2
     # Decided by the sensors' latched flags (started), not by whether the second plant has
     # discovered the first one's writers yet (in CI, on a loaded host, it had not in 0.25 s).
-    assert re.search(r'not starting: a network runs here already: sensor \d+ has had the '
+    assert re.search(r'not starting: a network runs here already: sensor \d+ has had a '
                      r'measurement of step \d+ \(its ready flag\)', err2), err2
     assert rc == 0, f'{out}\n{err}'
     rows = netutil.read_record(record)
     assert [r['k'] for r in rows] == list(range(1, steps + 1))
-    # Nothing of the second plant reached the sensors: no fault counter moved.
+    # Nothing of the second plant reached the sensors: it never opened its barrier, so it
+    # published no step (the survivors' stale and degraded counters are sensor 5's death).
+    assert 'ready after' not in err2, err2
     last = rows[-1]['estimates']
-    assert all(e['counters']['stale'] == e['counters']['forged'] == 0 for e in last.values())
+    assert sorted(last) == ['1', '2', '3', '4']
+    assert all(e['counters']['forged'] == e['counters']['foreign'] == 0 for e in last.values())
 
 
 @pytest.mark.network
@@ -211,6 +216,27 @@ def test_a_tool_on_the_estimates_does_not_stand_in_for_the_monitor(tmp_path):
         assert re.search(rf's{i}/estimate \([2-9]/2; not yet the monitor\)', err), (
             name, err[-800:])
         assert 'ready after' not in err, (name, err[-800:])
+
+
+def test_the_two_publisher_check_names_both_nodes_and_counts_names_where_asked():
+    """NetworkGuard._two_publishers on a stub graph: endpoints, or node names (by_name)."""
+    from types import SimpleNamespace
+
+    from cmdf_ros.nodes.guard import NetworkGuard
+
+    graph = {'s1/measurement': ['/stray', '/plant'], 's3/estimate': ['/sensor_3', '/sensor_3']}
+    node = SimpleNamespace(resolve_topic_name=lambda t: '/' + t,
+                           nodes_on=lambda t, publishers: graph[t] if publishers else [])
+    node.exclusive = [('s3/estimate', True), ('s1/measurement', False)]
+    # A killed sensor's endpoints linger under the name its restart has: one node by name.
+    assert NetworkGuard._two_publishers(node) == (
+        '/s1/measurement has 2 publishers at the start: nodes /plant and /stray (a second node '
+        'of the same role on this domain and namespace?)')
+    node.exclusive = [('s3/estimate', False)]
+    assert NetworkGuard._two_publishers(node).startswith('/s3/estimate has 2 publishers')
+    graph['s1/measurement'] = ['/plant']
+    node.exclusive = [('s3/estimate', True), ('s1/measurement', False)]
+    assert NetworkGuard._two_publishers(node) == ''
 
 
 STRAY = """

@@ -141,9 +141,11 @@ def test_real_time_network_from_an_independent_publisher(tmp_path):
         # The monitor wrote each step within one period of its window closing.
         assert r['stamp'] - timing.end(k) < PERIOD, (k - k0, r['stamp'] - timing.end(k))
     matched_missing = [x for x in late if x[2]]
-    # Three steps' worth: one stall of the loaded host (CI: every sensor but one missed its
-    # window in steps 23-25, 10 measurements at N = 4), each counted (checked below).
-    assert len(matched_missing) <= 3 * scenario.N, f'measurements not used: {late}'
+    # At most 2N, or one stall of the loaded host within three steps (CI: every sensor but one
+    # missed its window in steps 23-25, 10 measurements at N = 4); each counted (below).
+    hit = [x[0] for x in matched_missing]
+    assert len(hit) <= 2 * scenario.N or max(hit) - min(hit) < 3, (
+        f'measurements not used: {late}')
     # The sensors wait for their drivers at the start: hardly any window is lost to discovery.
     assert len(late) - len(matched_missing) <= 2 * scenario.N, f'lost to discovery: {late}'
     for i in range(1, scenario.N + 1):

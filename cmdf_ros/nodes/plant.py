@@ -74,7 +74,7 @@ class PlantNode(common.CmdfNode):
     gives_up_for_all = True
     # The plant starts the network: a moment for another writer of its topics to be
     # discovered (a second plant started with it, a stray). Beside a running network the
-    # sensors' flags say so at once (refuse_duplicates); discovery of a writer that was there
+    # sensors' flags say so at once (_refuse_running); discovery of a writer that was there
     # first took longer than 0.25 s in CI, once longer than 0.5 s here.
     exclusive_settle = 0.5
 
@@ -135,7 +135,6 @@ class PlantNode(common.CmdfNode):
         self._last_publish = None
         self._last_estimate = None
         self._neighbours = {i: scenario.in_neighbours(i) for i in range(1, N + 1)}
-        self._running = None            # (sensor, step) of a flag that says a network runs
         self.get_logger().info(
             f'plant of {scenario.name}: N={N}, seed={self.seed}, '
             f'steps={self.steps or "unbounded"}, mode={cfg.mode}')
@@ -148,22 +147,23 @@ class PlantNode(common.CmdfNode):
         if flag is not None:
             self.ready.add('sensor' if flag.role == codec.ROLE_SENSOR else 'monitor',
                            flag.sender)
-            if flag.started and self._running is None:
-                self._running = (flag.sender, flag.started)
+            if flag.started and self._barrier_timer is not None:
+                self._refuse_running(flag)
 
-    def refuse_duplicates(self):
-        """At the start: refuse a network a sensor's flag says runs already, or two plants."""
-        if self._running is None:
-            return super().refuse_duplicates()
-        # Before this plant's first step only another plant can have measured a sensor; its
-        # writers may not be discovered yet (a loaded host), the sensor's latched flag is.
-        sensor, step = self._running
+    def _refuse_running(self, flag):
+        # Before this plant's first step a sensor has had a measurement: another writer of
+        # the measurement topics runs this network (a second plant, a replay). Its writers may
+        # not be discovered yet (a loaded host), the sensor's latched flag is; refuse at once,
+        # not when this barrier opens: a network short of a sensor would never open it, and
+        # giving up would stop the whole network.
+        self.destroy_timer(self._barrier_timer)
+        self._barrier_timer = None
         self.get_logger().error(
-            f'not starting: a network runs here already: sensor {sensor} has had the '
-            f'measurement of step {step} (its ready flag), from another plant on this domain '
-            f'and namespace ({self.get_namespace()})')
+            f'not starting: a network runs here already: sensor {flag.sender} has had a '
+            f'measurement of step {flag.started} (its ready flag) from another writer of the '
+            f'measurement topics (a second plant?) on this domain and namespace '
+            f'({self.get_namespace()})')
         self.stop(1)
-        return True
 
     def barrier_ready(self):
         """Every ready flag in and every own endpoint matched."""
