@@ -17,8 +17,8 @@ ROOT = os.path.join(os.path.dirname(__file__), '..')
 PACKAGE = os.path.join(ROOT, 'cmdf_ros')
 LAYERS = ('core', 'codec', 'protocol', 'nodes', 'tools')
 MAX_LINES = 400
-LONGER_ALLOWED = {'core/scenario.py': 600, 'nodes/monitor.py': 250}
-"""Exceptions to MAX_LINES: the scenario contract's validation, and a monitor node cap."""
+LONGER_ALLOWED = {'nodes/monitor.py': 250}
+"""Exceptions to MAX_LINES: a monitor node cap (tighter)."""
 
 
 def _modules():
