@@ -160,6 +160,14 @@ class CmdfNode(NetworkGuard, Node):
         """Tell whether the start barrier has opened."""
         return self._wait is not None and self._barrier_timer is None
 
+    def refuse_start(self, problem):
+        """Do not start (exit status 1), naming `problem`; the network already here runs on."""
+        if self._barrier_timer is not None:
+            self.destroy_timer(self._barrier_timer)
+            self._barrier_timer = None
+        self.get_logger().error(f'not starting: {problem}')
+        self.stop(1)
+
     def wait_for_start(self, timeout):
         """Check the start barrier every BARRIER_PERIOD until it opens (or `timeout` s pass)."""
         self._wait = start_wait(timeout)

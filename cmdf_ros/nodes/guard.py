@@ -182,9 +182,7 @@ class NetworkGuard:
         """At the start: refuse to run (status 1) if an exclusive topic has two publishers."""
         problem = self._two_publishers()
         if problem:
-            # This node refuses to start; the network that was here first runs on.
-            self.get_logger().error(f'not starting: {problem}')
-            self.stop(1)
+            self.refuse_start(problem)
         return bool(problem)
 
     def _two_publishers(self):

@@ -74,7 +74,7 @@ class PlantNode(common.CmdfNode):
     gives_up_for_all = True
     # The plant starts the network: a moment for another writer of its topics to be
     # discovered (a second plant started with it, a stray). Beside a running network the
-    # sensors' flags say so at once (_refuse_running); discovery of a writer that was there
+    # sensors' flags say so at once (_on_ready); discovery of a writer that was there
     # first took longer than 0.25 s in CI, once longer than 0.5 s here.
     exclusive_settle = 0.5
 
@@ -147,23 +147,17 @@ class PlantNode(common.CmdfNode):
         if flag is not None:
             self.ready.add('sensor' if flag.role == codec.ROLE_SENSOR else 'monitor',
                            flag.sender)
-            if flag.started and self._barrier_timer is not None:
-                self._refuse_running(flag)
-
-    def _refuse_running(self, flag):
-        # Before this plant's first step a sensor has had a measurement: another writer of
-        # the measurement topics runs this network (a second plant, a replay). Its writers may
-        # not be discovered yet (a loaded host), the sensor's latched flag is; refuse at once,
-        # not when this barrier opens: a network short of a sensor would never open it, and
-        # giving up would stop the whole network.
-        self.destroy_timer(self._barrier_timer)
-        self._barrier_timer = None
-        self.get_logger().error(
-            f'not starting: a network runs here already: sensor {flag.sender} has had a '
-            f'measurement of step {flag.started} (its ready flag) from another writer of the '
-            f'measurement topics (a second plant?) on this domain and namespace '
-            f'({self.get_namespace()})')
-        self.stop(1)
+            if flag.started and not self.started:
+                # Before this plant's first step a sensor has had a measurement: another
+                # writer of the measurement topics runs this network. Its writers may not be
+                # discovered yet (a loaded host), the sensor's latched flag is. At once, not
+                # when the barrier opens: short of a dead sensor it never would, and giving
+                # up would stop the whole network.
+                self.refuse_start(
+                    f'a network runs here already: sensor {flag.sender} has had a measurement '
+                    f'of step {flag.started} (its ready flag) from another writer of the '
+                    f'measurement topics (a second plant?) on this domain and namespace '
+                    f'({self.get_namespace()})')
 
     def barrier_ready(self):
         """Every ready flag in and every own endpoint matched."""

@@ -119,9 +119,9 @@ class SensorNode(RejoinMixin, common.CmdfNode):
             self.pub_ready = self.create_publisher(Float64MultiArray, common.READY_TOPIC,
                                                    common.LATCHED)
             # The first measured step, once known; the flag says it (`started`), so that a
-            # second plant refuses a running network at once (nodes.plant, refuse_duplicates).
+            # second plant refuses a running network at once (nodes.plant, _on_ready).
             self._first_step = None
-            self._flag_said = None      # None: no flag yet; False: ready; True: started too
+            self._flag_out = False
             # raw=True: the codec checks and cuts the serialized bytes itself, several times
             # cheaper than rclpy building a message object with its dims for each sample.
             self.sub_measurement = self.create_subscription(
@@ -214,11 +214,10 @@ class SensorNode(RejoinMixin, common.CmdfNode):
         self._begin_steps()
 
     def _say_ready(self):
-        started = self._first_step or 0
         self.pub_ready.publish(codec.encode_ready(codec.ROLE_SENSOR, self.sensor_id,
-                                                  started=started,
+                                                  started=self._first_step or 0,
                                                   fingerprint=self.fingerprint))
-        self._flag_said = started > 0
+        self._flag_out = True
 
     def _on_ready(self, step):
         # Neighbours that decide first may send round 0 of the first step before this one
@@ -280,7 +279,7 @@ class SensorNode(RejoinMixin, common.CmdfNode):
         driver.on_measurement(meas.step, meas.y)
         if self._first_step is None:
             self._first_step = meas.step
-            if self._flag_said is False:
+            if self._flag_out:          # else on_start says it, with this step
                 self._say_ready()
         self._after_measurement()
 
