@@ -125,8 +125,8 @@ class CmdfNode(NetworkGuard, Node):
     A subclass declares its parameters as a dataclass (`declare_params`), fills
     ``self.barrier`` (an `EndpointBarrier`) and calls `wait_for_start`; `on_start` runs once
     when the barrier opens (`barrier_ready`, `barrier_missing` are hooks for extra
-    conditions). `stop(code)` ends the spin after the publishers in `flushed` were
-    acknowledged. `run` spins such a node until `done`.
+    conditions). `stop(code)` ends the node's work; `run` spins such a node until `done` and
+    then waits (bounded) until the publishers in `flushed` were acknowledged.
     """
 
     def __init__(self, name, params):
@@ -206,17 +206,23 @@ class CmdfNode(NetworkGuard, Node):
             self.get_logger().info('waiting for ' + ', '.join(self.barrier_missing()))
 
     def stop(self, code):
-        """Finish with exit status `code`: let the last samples be acknowledged, end the spin."""
+        """
+        Finish with exit status `code`: the node is done (`run_nodes` flushes `flushed`).
+
+        Not flushed here: in a sensor_group the first sensor done would hold the shared
+        executor for its acknowledgements (a heartbeat period each), and the others' last
+        estimates behind it: 0.3-0.6 s for the last step of ten sensors, measured.
+        """
         self.exit_code = code
-        flush(*self.flushed)
         if not self.done.done():
             self.done.set_result(code)
 
 
 def flush(*publishers, seconds=2.0):
-    """Wait (bounded) until every matched reader acknowledged what the publishers sent."""
+    """Wait until every matched reader acknowledged what the publishers sent: `seconds` in all."""
+    end = time.monotonic() + seconds
     for pub in publishers:
-        pub.wait_for_all_acked(Duration(seconds=seconds))
+        pub.wait_for_all_acked(Duration(seconds=max(0.0, end - time.monotonic())))
 
 
 def make_executor():
@@ -315,6 +321,9 @@ def run_nodes(make_nodes, prog, args=None):
             if not pending:
                 break
             executor.spin_until_future_complete(pending[0].done, timeout_sec=1.0)
+        if rclpy.ok():
+            # Every node's last samples at once: the acknowledgements come in parallel.
+            flush(*(pub for node in nodes if node.done.done() for pub in node.flushed))
         status = group.exit_code
     except (ScenarioError, ParamError, ParameterException, ActualCovariancesUnknown) as err:
         print(f'{prog}: error: {one_line(err)}', file=sys.stderr)
