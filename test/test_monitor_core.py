@@ -14,6 +14,8 @@ from cmdf_ros import codec
 from cmdf_ros.core.cmdf import run_network
 from cmdf_ros.core.indices import index_recursion
 from cmdf_ros.core.indices import phi_terms
+from cmdf_ros.core.relations import loewner
+from cmdf_ros.core.relations import relation
 from cmdf_ros.core.scenario import load_scenario
 from cmdf_ros.core.simulate import simulate
 from cmdf_ros.protocol.monitoring import MonitorCore
@@ -112,6 +114,43 @@ def test_a_normal_run_gives_the_index_recursion_in_any_arrival_order():
     np.testing.assert_allclose(out[-1].stats['mse'], sq.mean(axis=0), rtol=1e-12)
     beyond = codec.Truth(9, run.truth[0], tuple(run.meas[0]))
     assert core.add_truth(beyond, 0.2) == []                  # after the last step
+
+
+def test_record_status_of_an_overconfident_sensor_names_its_relation():
+    """
+    The record's status of an overconfident sensor ends with its Loewner relation.
+
+    As does every sensor's message on /diagnostics. cv2d's filters are overconfident (Sigma^t
+    not <= Sigma^f) from the first steps; the monitor writes every relation of a step in one
+    stacked call, and each must be the text core.relations.relation gives for that sensor's
+    three indices on their own.
+    """
+    run = Run(steps=6)
+    s = run.s
+    core = MonitorCore(s, 6, record=True)
+    core.start(0.0)
+    out = []
+    for k in range(1, 7):
+        out += core.add_truth(run.truth_msg(k), 0.1)
+        for i in range(1, s.N + 1):
+            out += core.add_estimate(run.est(k, i), 0.1)
+    ref = index_recursion(s, 6)
+    seen = 0
+    for r in out:
+        for i in range(1, s.N + 1):
+            mats = (ref.sigma[r.k - 1, i - 1], ref.sigma_f[r.k - 1, i - 1],
+                    ref.sigma_t[r.k - 1, i - 1])
+            text = r.row['status'][str(i)]
+            proud = str(loewner(mats[2], mats[1])) not in ('<=', '=')
+            assert text.startswith('overconfident') == proud, (r.k, i, text)
+            if proud:
+                seen += 1
+                assert text.endswith(f'({relation(*mats)})'), (r.k, i, text)
+    assert seen >= 3 * s.N
+    # /diagnostics: every sensor's relation at the last step, however it is ordered.
+    for st in core.statuses(0.2):
+        mats = (ref.sigma[-1, st.id - 1], ref.sigma_f[-1, st.id - 1], ref.sigma_t[-1, st.id - 1])
+        assert st.message.endswith(f'({relation(*mats)})'), (st.id, st.message)
 
 
 def test_silent_sensor_is_settled_on_evidence_after_the_grace_and_frozen():

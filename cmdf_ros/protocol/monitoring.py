@@ -19,22 +19,20 @@ from .health import covariance_watch
 from .joins import StepAssembler
 from .reporting import ErrorStats
 from .reporting import fault_counts
+from .reporting import INDEX_KEYS
+from .reporting import SensorReports
 from .reporting import SensorState
-from .reporting import Status
 from .reporting import StepResult
-from .reporting import verdict
 from ..codec import Estimate
 from ..codec import health_text
 from ..codec import STATS_NAMES
 from ..core import indices
 
-INDEX_KEYS = ('sigma', 'sigma_f', 'sigma_t')
-
 HISTORY = 256
 """Steps of indices kept (and late estimates per sensor): how far back a catch-up can reach."""
 
 
-class MonitorCore:
+class MonitorCore(SensorReports):
     """
     The monitor of one network: feed it decoded messages, get back handed-out steps.
 
@@ -44,7 +42,8 @@ class MonitorCore:
     such evidence. ``record`` makes every `StepResult` carry its record row (``source`` is the
     scenario file named in it). ``log(level, text)`` receives 'info' and 'warning' lines.
     ``check`` is a protocol.datacheck.DataCheck (or None): the truth-free verdicts and the
-    online identification, from the innovations of every handed-out step.
+    online identification, from the innovations of every handed-out step. What /diagnostics
+    shows (`statuses`) comes from reporting.SensorReports.
     """
 
     def __init__(self, scenario, steps=0, *, sigma_f_rtol=1e-6, silence_timeout=5.0,
@@ -269,10 +268,8 @@ class MonitorCore:
         finite = np.logical_and.reduce([np.isfinite(new[key]).all(axis=(1, 2))
                                         for key in self.keys])
         for a in (a for a in range(self.N) if a + 1 in ests):
-            s = self.sensors[a + 1]
-            _, text = checked[a]
-            est = ests.get(a + 1)
-            if est is not None and est.health:
+            s, (_, text), est = self.sensors[a + 1], checked[a], ests[a + 1]
+            if est.health:
                 text = '; '.join(t for t in (text, f'the sensor reports P '
                                              f'{health_text(est.health)}') if t)
             s.health = text
@@ -328,9 +325,10 @@ class MonitorCore:
                 s.sigma_f_rel_err = float(rel_err[a])
                 s.max_sigma_f_rel_err = np.fmax(s.max_sigma_f_rel_err, rel_err[a])
             levels[a], messages[i] = self._verdict(s, now)
-            if self.record and messages[i].startswith('overconfident'):   # as /diagnostics
-                messages[i] = self._verdict(s, now, indices.relation(*s.indices))[1]
             worse = worse or levels[a] > s.level
+        over = [i for i in self.ids if self.record and messages[i].startswith('overconfident')]
+        for i, text in self.relations(over).items():     # as /diagnostics says it
+            messages[i] = self._verdict(self.sensors[i], now, text)[1]
         stats = dict(zip(STATS_NAMES, (rel_err, sq, self.stats.mse, self.stats.nees,
                                        self.stats.nees_t, levels)))
         row = None
@@ -349,52 +347,3 @@ class MonitorCore:
                 row['run'] = {'scenario': self.source, 'name': self.scenario.name,
                               'N': self.N, 'n': self.n, 'L': self.L, 'steps': self.steps}
         return StepResult(k, sigma, sigma_f, sigma_t, stats, present, row, worse, found)
-
-    # Diagnostics --------------------------------------------------------------------------
-
-    def recent_faults(self, s, now):
-        """Return a sensor's non-zero fault counters if they moved within fault_hold s."""
-        if self.fault_hold and now - s.fault_moved > self.fault_hold:
-            return {}
-        faults = fault_counts(s.counters)
-        if s.forged:
-            faults['forged_estimates'] = s.forged
-        return faults
-
-    def _verdict(self, s, now, relation=''):
-        return verdict(silent=s.silent, sigma_f_error=s.sigma_f_rel_err,
-                       sigma_f_rtol=self.sigma_f_rtol, overconfident=s.overconfident,
-                       faults=self.recent_faults(s, now), relation=relation, health=s.health,
-                       consistency=self.check.warning(s.id) if self.check else '')
-
-    def statuses(self, now, started=True):
-        """Return every sensor's `Status` for /diagnostics, and note the levels published."""
-        out = []
-        for i in self.ids:
-            s = self.sensors[i]
-            if s.indices is not None:
-                known = all(m is not None for m in s.indices)
-                level, message = self._verdict(s, now, indices.relation(*s.indices) if known
-                                               else '')
-                s.level = level
-            else:
-                level = None
-                message = 'waiting for the first step' if started else \
-                    'waiting for the start barrier'
-            values = {'step': s.step, 'rate_steps_per_s': s.rate.rate(now),
-                      'late_estimates': s.late_count, 'forged_estimates': s.forged,
-                      'sigma_f_rel_err': (float('nan') if s.sigma_f_rel_err is None
-                                          else s.sigma_f_rel_err),
-                      'max_sigma_f_rel_err': float(s.max_sigma_f_rel_err),
-                      'mse': self.stats.mse[i - 1], 'nees': self.stats.nees[i - 1],
-                      'nees_t': self.stats.nees_t[i - 1]}
-            for key, mat in zip(INDEX_KEYS, s.indices or (None,) * 3):
-                values[f'trace_{key}'] = float('nan') if mat is None else float(np.trace(mat))
-            values.update(s.counters)
-            v = self.check.verdicts.get(i) if self.check else None
-            if v is not None:
-                values.update(nis_window=v.nis, nis_expected=v.nis_expected, p_nis=v.p_nis,
-                              p_autocorr=v.p_autocorr,
-                              windows_rejected=self.check.rejections[i])
-            out.append(Status(i, level, message, values))
-        return out

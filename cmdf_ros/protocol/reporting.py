@@ -11,6 +11,9 @@ from ..codec import ERROR
 from ..codec import FAULT_COUNTERS
 from ..codec import OK
 from ..codec import WARN
+from ..core.relations import relation_texts
+
+INDEX_KEYS = ('sigma', 'sigma_f', 'sigma_t')
 
 
 class ErrorStats:
@@ -181,3 +184,70 @@ class Status:
     level: int
     message: str
     values: dict
+
+
+class SensorReports:
+    """
+    What the monitor says of each sensor: its level and message, and its /diagnostics values.
+
+    A part of protocol.monitoring.MonitorCore, which keeps the state read here: ``ids``,
+    ``sensors`` ({id: `SensorState`}), ``stats`` (`ErrorStats`), ``check`` (a DataCheck or
+    None), ``fault_hold`` and ``sigma_f_rtol``.
+    """
+
+    def relations(self, ids):
+        """
+        Return {i: the Loewner relation text of sensor i's indices} for `ids`.
+
+        One stacked core.relations.relation_texts call for them all (the same text as
+        relation of each; N = 100 sensors: 6 eigen-decompositions of stacks, not 900).
+        """
+        if not ids:
+            return {}
+        stacks = [np.stack([self.sensors[i].indices[m] for i in ids]) for m in range(3)]
+        return dict(zip(ids, relation_texts(*stacks)[0]))
+
+    def recent_faults(self, s, now):
+        """Return a sensor's non-zero fault counters if they moved within fault_hold s."""
+        if self.fault_hold and now - s.fault_moved > self.fault_hold:
+            return {}
+        forged = {'forged_estimates': s.forged} if s.forged else {}
+        return {**fault_counts(s.counters), **forged}
+
+    def _verdict(self, s, now, relation=''):
+        return verdict(silent=s.silent, sigma_f_error=s.sigma_f_rel_err,
+                       sigma_f_rtol=self.sigma_f_rtol, overconfident=s.overconfident,
+                       faults=self.recent_faults(s, now), relation=relation, health=s.health,
+                       consistency=self.check.warning(s.id) if self.check else '')
+
+    def statuses(self, now, started=True):
+        """Return every sensor's `Status` for /diagnostics, and note the levels published."""
+        out = []
+        texts = self.relations([i for i, s in self.sensors.items() if s.indices is not None
+                                and all(m is not None for m in s.indices)])
+        for i in self.ids:
+            s = self.sensors[i]
+            if s.indices is not None:
+                level, message = self._verdict(s, now, texts.get(i, ''))
+                s.level = level
+            else:
+                level = None
+                message = 'waiting for the first step' if started else \
+                    'waiting for the start barrier'
+            values = {'step': s.step, 'rate_steps_per_s': s.rate.rate(now),
+                      'late_estimates': s.late_count, 'forged_estimates': s.forged,
+                      'sigma_f_rel_err': (float('nan') if s.sigma_f_rel_err is None
+                                          else s.sigma_f_rel_err),
+                      'max_sigma_f_rel_err': float(s.max_sigma_f_rel_err),
+                      'mse': self.stats.mse[i - 1], 'nees': self.stats.nees[i - 1],
+                      'nees_t': self.stats.nees_t[i - 1]}
+            for key, mat in zip(INDEX_KEYS, s.indices or (None,) * 3):
+                values[f'trace_{key}'] = float('nan') if mat is None else float(np.trace(mat))
+            values.update(s.counters)
+            v = self.check.verdicts.get(i) if self.check else None
+            if v is not None:
+                values.update(nis_window=v.nis, nis_expected=v.nis_expected, p_nis=v.p_nis,
+                              p_autocorr=v.p_autocorr,
+                              windows_rejected=self.check.rejections[i])
+            out.append(Status(i, level, message, values))
+        return out
