@@ -211,7 +211,10 @@ def main():
                 for stage, mb in stages:
                     print(f'  {stage:40s} {mb:7.1f}')
     rows = []
-    for N, K, steps in ((5, 1, 100), (20, 1, 50), (100, a.per_process, 30)):
+    # Enough steps that the rate is the steady one: at N = 100 the first steps after the
+    # barrier are slower (late discovery, the monitor's first checks), and 30 steps were
+    # about half of the rate.
+    for N, K, steps in ((5, 1, 300), (20, 1, 200), (100, a.per_process, 300)):
         if a.only and N not in a.only:
             continue
         runs = [(c, ()) for c in codes] + ([(None, ('--no-preload',))] if a.no_preload else [])

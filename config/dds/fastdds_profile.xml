@@ -11,17 +11,23 @@
   about a second instead of 3-4 s, so the start barrier opens sooner; the cost is one small
   announcement per participant and second.
 
-  heartbeatPeriod 50 ms (default 3 s): a reliable writer announces what it has every 50 ms, so a
-  lost sample is repaired in well under 0.1 s instead of about 3 s; a consensus round waiting on
-  a lost message would otherwise stall the whole network for 3 s.
+  heartbeatPeriod 100 ms (default 3 s): a reliable writer announces what it has every 100 ms,
+  so a lost sample is repaired within about 0.2 s instead of about 3 s; a consensus round
+  waiting on a lost message would otherwise stall the whole network for 3 s. Every heartbeat
+  to a reader that has not acknowledged everything yet is answered by an ACKNACK: one pair of
+  messages per period per writer and reader, each waking a thread at both ends.
 
-  nackSupressionDuration 10 ms (default 0): after a sample goes out, a NACK for it is ignored
-  for 10 ms (it is still on its way). With 0, every write to every reliable reader restarts
-  the reader proxy's suppression timer, which wakes the writer's event thread once per sample
-  and reader (a futex wake and a context switch on the critical path of every round, about a
-  tenth of a sensor's CPU in the profile); with 10 ms the timer is still pending for the next
-  rounds and the write does not wake anything. A lost sample waits for a heartbeat (50 ms)
-  anyway, so repair is at most 10 ms later.
+  nackSupressionDuration 100 ms (default 0): after a sample goes out, a NACK for it is ignored
+  for 100 ms (it is still on its way). Each write restarts the reader proxy's suppression
+  timer, and restarting a timer that is not pending wakes the writer's event thread (a futex
+  wake and a context switch, once per sample and reader, on the critical path of every
+  round: a tenth of a sensor's CPU in the profile with 0). A writer that writes again within
+  the duration finds the timer pending and wakes nothing; 10 ms covered the rounds of one
+  step, 100 ms also covers the estimates and measurements of consecutive steps (N = 100:
+  about 20 steps/s, one write per step). A lost sample waits for a heartbeat anyway.
+
+  Measured (bench_scale N = 100, 300 steps, alternating runs): 50 ms / 10 ms 16.8-21.2
+  steps/s (CPU 80-116 ms per step), 100 ms / 100 ms 21.8-24.2 (71-86 ms).
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="cmdf_ros_participant" is_default_profile="true">
@@ -47,7 +53,7 @@
     <times>
       <heartbeatPeriod>
         <sec>0</sec>
-        <nanosec>50000000</nanosec>
+        <nanosec>100000000</nanosec>
       </heartbeatPeriod>
       <nackResponseDelay>
         <sec>0</sec>
@@ -55,7 +61,7 @@
       </nackResponseDelay>
       <nackSupressionDuration>
         <sec>0</sec>
-        <nanosec>10000000</nanosec>
+        <nanosec>100000000</nanosec>
       </nackSupressionDuration>
     </times>
   </data_writer>
