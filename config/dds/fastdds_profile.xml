@@ -26,8 +26,9 @@
   step, 100 ms also covers the estimates and measurements of consecutive steps (N = 100:
   about 20 steps/s, one write per step). A lost sample waits for a heartbeat anyway.
 
-  Measured (bench_scale N = 100, 300 steps, alternating runs): 50 ms / 10 ms 16.8-21.2
-  steps/s (CPU 80-116 ms per step), 100 ms / 100 ms 21.8-24.2 (71-86 ms).
+  Measured (cmdf-launch, N = 100 in 10 processes, 300 steps, alternating runs): 50 ms / 10 ms
+  median 17.7 steps/s of 14 runs (16.1-25.5), 100 ms / 100 ms median 23.7 of 7 (12.8-26.4);
+  the README (Benchmarks) has the other pairs tried and the cost at the start.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="cmdf_ros_participant" is_default_profile="true">
