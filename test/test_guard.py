@@ -345,3 +345,39 @@ def test_the_two_publisher_check_waits_from_the_endpoints_matching_not_the_flags
     # A node without a settle (sensors, monitor): settled at once, whatever has matched.
     node = SimpleNamespace(barrier=barrier, exclusive_settle=0.0, _barrier_open=None)
     assert NetworkGuard.duplicates_settled(node, 0.0)
+
+
+def test_a_reader_that_never_acknowledges_does_not_take_the_others_flush():
+    """
+    nodes.common.flush asks every publisher in turn within one budget.
+
+    Stub publishers: one whose reader never answers (a killed process stays matched until its
+    lease ends), one acknowledged after 0.3 s. The second must be waited for until it is
+    acknowledged, and flush must end within its budget (plus one slice).
+    """
+    from cmdf_ros.nodes import common
+
+    class Pub:
+        def __init__(self, acked_after):
+            self.acked_at = time.monotonic() + acked_after
+            self.asked = 0
+
+        def wait_for_all_acked(self, timeout):
+            self.asked += 1
+            wait = timeout.nanoseconds / 1e9
+            if time.monotonic() + wait >= self.acked_at:
+                time.sleep(max(0.0, self.acked_at - time.monotonic()))
+                return True
+            time.sleep(wait)
+            return False
+
+    dead, live = Pub(float('inf')), Pub(0.3)
+    began = time.monotonic()
+    common.flush(dead, live, seconds=1.0)
+    took = time.monotonic() - began
+    assert live.acked_at <= time.monotonic() and live.asked >= 2
+    assert 1.0 <= took < 1.0 + 3 * common.FLUSH_SLICE + 0.2, took
+    assert dead.asked > live.asked          # asked until the budget ran out; live left early
+    began = time.monotonic()
+    common.flush(Pub(0.0), Pub(0.05))
+    assert time.monotonic() - began < 0.5   # nothing to wait for: no budget spent

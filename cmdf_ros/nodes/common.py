@@ -218,11 +218,25 @@ class CmdfNode(NetworkGuard, Node):
             self.done.set_result(code)
 
 
+FLUSH_SLICE = 0.02
+"""Seconds `flush` waits on one publisher before it asks the next one again."""
+
+
 def flush(*publishers, seconds=2.0):
-    """Wait until every matched reader acknowledged what the publishers sent: `seconds` in all."""
+    """
+    Wait until every matched reader acknowledged what the publishers sent: `seconds` in all.
+
+    The publishers are asked in turn, a slice each, so that one whose reader never answers
+    (killed, still matched until its lease ends) does not spend the others' time.
+    """
     end = time.monotonic() + seconds
-    for pub in publishers:
-        pub.wait_for_all_acked(Duration(seconds=max(0.0, end - time.monotonic())))
+    pending = list(publishers)
+    while pending:
+        left = end - time.monotonic()
+        pending = [pub for pub in pending if not pub.wait_for_all_acked(
+            Duration(seconds=max(0.0, min(FLUSH_SLICE, left))))]
+        if left <= 0:
+            break
 
 
 def make_executor():
@@ -321,9 +335,6 @@ def run_nodes(make_nodes, prog, args=None):
             if not pending:
                 break
             executor.spin_until_future_complete(pending[0].done, timeout_sec=1.0)
-        if rclpy.ok():
-            # Every node's last samples at once: the acknowledgements come in parallel.
-            flush(*(pub for node in nodes if node.done.done() for pub in node.flushed))
         status = group.exit_code
     except (ScenarioError, ParamError, ParameterException, ActualCovariancesUnknown) as err:
         print(f'{prog}: error: {one_line(err)}', file=sys.stderr)
@@ -331,6 +342,9 @@ def run_nodes(make_nodes, prog, args=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         status = group.exit_code
     finally:
+        if rclpy.ok():
+            # The last samples of every node that finished (also before a Ctrl-C), at once.
+            flush(*(pub for node in nodes if node.done.done() for pub in node.flushed))
         for node in nodes:
             if executor is not None:
                 executor.remove_node(node)
