@@ -326,7 +326,8 @@ class MonitorCore(SensorReports):
                 s.max_sigma_f_rel_err = np.fmax(s.max_sigma_f_rel_err, rel_err[a])
             levels[a], messages[i] = self._verdict(s, now)
             worse = worse or levels[a] > s.level
-        over = [i for i in self.ids if self.record and messages[i].startswith('overconfident')]
+        over = [i for i in self.ids if messages[i].startswith('overconfident')] if self.record \
+            else []
         for i, text in self.relations(over).items():     # as /diagnostics says it
             messages[i] = self._verdict(self.sensors[i], now, text)[1]
         stats = dict(zip(STATS_NAMES, (rel_err, sq, self.stats.mse, self.stats.nees,

@@ -1,4 +1,9 @@
-"""What the monitor reports per sensor: error statistics, rates and the diagnostic verdict."""
+"""
+What the monitor reports per sensor: error statistics, rates, the diagnostic verdict.
+
+`SensorReports` turns them into each sensor's level, message and /diagnostics values
+(`statuses`), with the Loewner relations of all sensors in one stacked call.
+"""
 
 from collections import deque
 from dataclasses import dataclass
@@ -198,6 +203,8 @@ class SensorReports:
     def relations(self, ids):
         """
         Return {i: the Loewner relation text of sensor i's indices} for `ids`.
+
+        Every sensor of `ids` must have all three indices (Sigma, Sigma^f, Sigma^t).
 
         One stacked core.relations.relation_texts call for them all (the same text as
         relation of each; N = 100 sensors: 6 eigen-decompositions of stacks, not 900).
