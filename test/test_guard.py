@@ -381,3 +381,22 @@ def test_a_reader_that_never_acknowledges_does_not_take_the_others_flush():
     began = time.monotonic()
     common.flush(Pub(0.0), Pub(0.05))
     assert time.monotonic() - began < 0.5   # nothing to wait for: no budget spent
+
+
+def test_the_two_publisher_check_waits_for_the_names_a_while():
+    """NetworkGuard.names_known: False while a publisher has no node name, for NAME_WAIT s."""
+    from types import SimpleNamespace
+
+    from cmdf_ros.nodes import guard
+
+    unnamed = '/_NODE_NAMESPACE_UNKNOWN_/' + guard.UNKNOWN_NAME
+    graph = {'s1/measurement': ['/plant', unnamed]}
+    node = SimpleNamespace(exclusive=[('s1/measurement', False)], _names_since=None,
+                           nodes_on=lambda t, publishers: graph[t] if publishers else [])
+    known = guard.NetworkGuard.names_known
+    assert not known(node, 10.0)
+    assert not known(node, 10.0 + 0.9 * guard.NAME_WAIT)
+    graph['s1/measurement'] = ['/plant', '/stray']          # the name came
+    assert known(node, 10.0 + 0.9 * guard.NAME_WAIT)
+    graph['s1/measurement'] = ['/plant', unnamed]
+    assert known(node, 10.0 + guard.NAME_WAIT)              # never came: check as it is

@@ -192,7 +192,8 @@ class CmdfNode(NetworkGuard, Node):
         now = time.monotonic()
         # Settled first: the settle's clock starts when the endpoints match, before the flags,
         # and barrier_ready's name check, once true, is not asked again for names_period.
-        if self.duplicates_settled(now) and self.barrier_ready():
+        # The names of the publishers last: they come after the endpoints (names_known).
+        if self.duplicates_settled(now) and self.barrier_ready() and self.names_known(now):
             self.destroy_timer(self._barrier_timer)
             self._barrier_timer = None
             if self.refuse_duplicates():

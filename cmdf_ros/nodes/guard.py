@@ -30,6 +30,12 @@ from ..codec.auth import Signer
 from ..core.fingerprint import differences
 from ..core.fingerprint import fingerprint
 
+NAME_WAIT = 1.0
+"""Seconds the two-publisher check waits at most for the node names of the publishers."""
+
+UNKNOWN_NAME = '_NODE_NAME_UNKNOWN_'
+"""rmw's node name of an endpoint whose node it has not learnt yet."""
+
 ABORT_TOPIC = 'abort'
 ABORT_LINGER = 30.0
 """
@@ -60,6 +66,7 @@ class NetworkGuard:
         self._aborting = None
         self._sensors_seen = set()
         self._barrier_open = None
+        self._names_since = None
         self._topics = {}                # publisher: its resolved topic name (`signed`)
         # (topic, by_name): topics that must have one publisher at the start; by_name counts
         # node names, not endpoints (a killed sensor's endpoints linger in the graph for
@@ -177,6 +184,21 @@ class NetworkGuard:
                 return False
             self._barrier_open = now
         return now - self._barrier_open >= self.exclusive_settle
+
+    def names_known(self, now):
+        """
+        Tell whether every publisher of an exclusive topic has a node name (or NAME_WAIT s passed).
+
+        rmw learns the names after the endpoints (from ros_discovery_info, a transient-local
+        topic that a late reader gets on a heartbeat): checked at once, a node's lingering
+        writer and its own would count as two nodes, or the refusal could name none (seen in
+        CI: both publishers of s1/measurement unnamed in sensor 1's graph).
+        """
+        if self._names_since is None:
+            self._names_since = now
+        return now - self._names_since >= NAME_WAIT or not any(
+            name.endswith('/' + UNKNOWN_NAME) for topic, _ in self.exclusive
+            for name in self.nodes_on(topic, publishers=True))
 
     def refuse_duplicates(self):
         """At the start: refuse to run (status 1) if an exclusive topic has two publishers."""
