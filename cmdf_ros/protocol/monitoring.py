@@ -326,10 +326,10 @@ class MonitorCore(SensorReports):
                 s.max_sigma_f_rel_err = np.fmax(s.max_sigma_f_rel_err, rel_err[a])
             levels[a], messages[i] = self._verdict(s, now)
             worse = worse or levels[a] > s.level
-        over = [i for i in self.ids if messages[i].startswith('overconfident')] if self.record \
-            else []
-        for i, text in self.relations(over).items():     # as /diagnostics says it
-            messages[i] = self._verdict(self.sensors[i], now, text)[1]
+        if self.record:         # the relation of each overconfident one, as /diagnostics says it
+            over = [i for i in self.ids if messages[i].startswith('overconfident')]
+            for i, text in self.relations(over).items():
+                messages[i] = self._verdict(self.sensors[i], now, text)[1]
         stats = dict(zip(STATS_NAMES, (rel_err, sq, self.stats.mse, self.stats.nees,
                                        self.stats.nees_t, levels)))
         row = None
