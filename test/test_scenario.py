@@ -293,6 +293,24 @@ def test_arrays_are_read_only_and_scenario_is_frozen():
     assert isinstance(s.sensors, tuple) and isinstance(s.edges, tuple)
 
 
+def test_a_file_is_parsed_once_per_contents(tmp_path):
+    # The nodes of a sensor_group share one Scenario (frozen, read-only arrays); an edited
+    # file must give the new contents, and a broken one raise at every load.
+    path = tmp_path / 'shared.yaml'
+    path.write_text(yaml.safe_dump(EXAMPLE1))
+    first = load_scenario(path)
+    assert load_scenario(str(path)) is first
+    path.write_text(yaml.safe_dump(dict(EXAMPLE1, seed=first.seed + 1)))
+    edited = load_scenario(path)
+    assert edited is not first and edited.seed == first.seed + 1
+    path.write_text(yaml.safe_dump(EXAMPLE1).replace('0.11', "'0.11'"))
+    for _ in range(2):
+        with pytest.raises(ScenarioError, match=r"^sensors\[3\]\.R_nominal: .*string"):
+            load_scenario(path)
+    path.write_text(yaml.safe_dump(EXAMPLE1))
+    assert load_scenario(path) is first
+
+
 def test_input_is_not_aliased():
     data = _example()
     F = np.array([[1.0]])
@@ -379,6 +397,21 @@ def test_explicit_zero_diagonal_loads_with_a_warning():
     assert any('zero diagonal weight for sensors 1, 2, 3' in w for w in s.warnings)
     assert all("paper's theory" in w for w in s.warnings)
     assert s.in_neighbours(1) == (2,)
+
+
+def test_out_neighbours_are_who_uses_a_sensor_in_a_directed_network():
+    # A directed cycle: 1 listens to 2, 2 to 3, 3 to 1; so 1's rounds go to 3 only.
+    W = [[0.5, 0.5, 0.0], [0.0, 0.5, 0.5], [0.5, 0.0, 0.5]]
+    s = parse_scenario(_example(topology={'edges': [[1, 2], [2, 3], [1, 3]], 'weights': W}))
+    assert [s.out_neighbours(i) for i in (1, 2, 3)] == [(3,), (1,), (2,)]
+    for i in (1, 2, 3):
+        assert s.out_neighbours(i) == tuple(k for k in (1, 2, 3)
+                                            if k != i and i in s.in_neighbours(k))
+    undirected = parse_scenario(EXAMPLE1)
+    assert [undirected.out_neighbours(i) for i in (1, 2, 3)] == [(2,), (1, 3), (2,)]
+    for bad in (0, 4, 1.5, True):
+        with pytest.raises(ValueError):
+            s.out_neighbours(bad)
 
 
 def test_explicit_weights_may_leave_an_edge_unused():

@@ -60,6 +60,7 @@ does not cover them. Nothing given is silently changed, apart from integers read
 
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
+import functools
 
 import numpy as np
 
@@ -181,6 +182,13 @@ class Scenario:
         row = self.W[int(i) - 1]
         return tuple(j + 1 for j in range(self.N) if j != int(i) - 1 and row[j] > 0)
 
+    def out_neighbours(self, i):
+        """Return the 1-based ids k != i with ``W[k - 1, i - 1] > 0`` (who uses i), ascending."""
+        if isinstance(i, bool) or int(i) != i or not 1 <= i <= self.N:
+            raise ValueError(f'sensor id must be in 1..{self.N}, got {i!r}')
+        column = self.W[:, int(i) - 1]
+        return tuple(k + 1 for k in range(self.N) if k != int(i) - 1 and column[k] > 0)
+
     def with_L(self, L):
         """Return a copy with ``consensus_rounds`` set to L (an integer >= 0), all else kept."""
         return replace(self, L=integer(L, 'consensus_rounds', minimum=0))
@@ -245,6 +253,19 @@ def load_scenario(path):
     except UnicodeDecodeError as err:
         raise _with_source(ScenarioError(
             source, f'not UTF-8 text ({err.reason} at byte {err.start})'), source) from None
+    return _load_text(source, text)
+
+
+@functools.lru_cache(maxsize=8)
+def _load_text(source, text):
+    """
+    Return the scenario of file `source` with contents `text`, parsed once per process.
+
+    Keyed by the contents, so an edited file is parsed again. The 10 sensors of a
+    sensor_group each load the same file (at N = 100 an 11 kB file, about 10 ms to parse,
+    a quarter of the group's start in py-spy); a Scenario is frozen and its arrays are
+    read-only, so they can share one. Errors are not cached (each load raises again).
+    """
     try:
         data = yamltext.load(text)
     except yamltext.YamlProblem as err:
