@@ -15,7 +15,7 @@ import os
 
 from cmdf_ros.core import topology
 from cmdf_ros.core.errors import NotStabilisableError
-from cmdf_ros.core.indices import index_recursion, one_step, phi_terms
+from cmdf_ros.core.indices import index_recursion, one_step, phi_f_of, phi_terms
 from cmdf_ros.core.scenario import load_scenario, parse_scenario
 from cmdf_ros.core.steady import steady_state
 import numpy as np
@@ -547,6 +547,21 @@ def test_lemma_10_phi_f_equals_phi():
                 _close(T.phi_f[i], T.phi[i])
                 if L == L_INF:
                     _close(T.phi_t[i], T.phi[i])
+
+
+def test_phi_f_of_one_sensor_is_the_stacked_form():
+    """Phi^f_i = H~^T (R~^u)^-1 H~ (proof of Proposition 1), what a sensor checks itself by."""
+    rng = np.random.default_rng(54)
+    directed = rs.random_system(rng, N=3, edges=[(1, 2), (2, 3), (1, 3)])
+    # A directed cycle (1 listens to 2, 2 to 3, 3 to 1): row i of W^L is not its column.
+    directed['topology']['weights'] = [[0.6, 0.4, 0.0], [0.0, 0.7, 0.3], [0.2, 0.0, 0.8]]
+    for sc in [parse_scenario(directed)] + list(_random_scenarios(53, 30)):
+        for L in (0, 1, 2, 5):
+            for i in range(sc.N):
+                _close(phi_f_of(sc, i + 1, L), rs.stacked(sc, i, L)['phi_f'])
+        _close(phi_f_of(sc, sc.N), phi_terms(sc).phi_f[sc.N - 1])
+    with pytest.raises(ValueError, match='^L: '):
+        phi_f_of(sc, 1, -1)
 
 
 _THM3_ITEMS = {

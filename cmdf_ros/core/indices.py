@@ -40,9 +40,9 @@ from .linalg import sym
 from .relations import difference, loewner, relation, RELATION_TOL, relation_texts
 from .relations import semidefinite
 
-__all__ = ['difference', 'index_recursion', 'index_step', 'loewner', 'one_step', 'phi_terms',
-           'phi_terms_from_coefficients', 'PhiTerms', 'Recursion', 'relation', 'RELATION_TOL',
-           'relation_texts', 'relations', 'semidefinite', 'sensor_terms']
+__all__ = ['difference', 'index_recursion', 'index_step', 'loewner', 'one_step', 'phi_f_of',
+           'phi_terms', 'phi_terms_from_coefficients', 'PhiTerms', 'Recursion', 'relation',
+           'RELATION_TOL', 'relation_texts', 'relations', 'semidefinite', 'sensor_terms']
 
 
 def _inv(A):
@@ -95,6 +95,27 @@ def phi_terms(scenario, L=None):
     if L < 0:
         raise ValueError(f'L: must be >= 0, got {L}')
     return phi_terms_from_coefficients(scenario, np.linalg.matrix_power(scenario.W, L), L)
+
+
+def phi_f_of(scenario, i, L=None):
+    """
+    Return Phi^f_i = sum_j N l_ij A_j of sensor i alone (row i of `phi_terms`' phi_f).
+
+    The row e_i^T W^L as L vector products and A_j only where l_ij > 0: what a sensor
+    needs for its own covariance check, without the N x N power and the N sensors' terms
+    (at N = 100 a tenth of a sensor_group's start, ten times per process).
+    """
+    L = scenario.L if L is None else int(L)
+    if L < 0:
+        raise ValueError(f'L: must be >= 0, got {L}')
+    row = np.eye(scenario.N)[i - 1]
+    for _ in range(L):
+        row = row @ scenario.W
+    out = np.zeros((scenario.n, scenario.n))
+    for j in np.flatnonzero(row):
+        s = scenario.sensors[j]
+        out += scenario.N * row[j] * (s.H.T @ np.linalg.solve(s.R_nominal, s.H))
+    return sym(out)
 
 
 def phi_terms_from_coefficients(scenario, WL, L=-1, available=None):

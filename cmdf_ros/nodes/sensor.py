@@ -26,7 +26,7 @@ from .rejoin import RejoinMixin
 from .sensor_params import SensorParams
 from .. import codec
 from ..core.cmdf import SensorFilter
-from ..core.indices import phi_terms
+from ..core.indices import phi_f_of
 from ..protocol.consensus import ConsensusDriver
 from ..protocol.deadline import AutoDeadline
 from ..protocol.health import covariance_watch
@@ -98,8 +98,7 @@ class SensorNode(RejoinMixin, common.CmdfNode):
                                       self._send_estimate, deadline=self._deadline(),
                                       rejoin=True, hold=True, catch_up=cfg.catch_up,
                                       on_catch_up=self._on_catch_up)
-        self._watch = covariance_watch(
-            scenario, phi_terms(scenario, self.L).phi_f[i - 1], 'P')
+        self._watch = covariance_watch(scenario, phi_f_of(scenario, i, self.L), 'P')
         self._last_good = (self.filter.x.copy(), self.filter.P.copy())
         qos = common.RELIABLE_ALL
         self.pub_round = self.create_publisher(
@@ -136,8 +135,7 @@ class SensorNode(RejoinMixin, common.CmdfNode):
         # graph); those in this process (sensor_group) use the local bus, not DDS.
         here = self.bus.ids if self.bus is not None else ()
         ins = self.neighbours if self.L > 0 else ()
-        outs = tuple(k for k in range(1, scenario.N + 1) if k != i and self.L > 0
-                     and i in scenario.in_neighbours(k))
+        outs = scenario.out_neighbours(i) if self.L > 0 else ()
         self._local = tuple(k for k in outs if k in here)
         ins = tuple(j for j in ins if j not in here)
         outs = tuple(k for k in outs if k not in here)
