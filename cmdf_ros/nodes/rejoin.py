@@ -20,16 +20,18 @@ class RejoinMixin:
     def _after_measurement(self):
         """Once the first measurement tells a fresh start from a rejoin, act on it."""
         driver = self.driver
-        if not self.subs_neighbour_estimate or driver.hold:
-            return
         if driver.joining is not None:
-            if self._rejoin_timer is None:
+            # Subscribed only now, not at every start (two readers a sensor, created and
+            # dropped again by every fresh start: at N = 100 a seventh of the start's CPU),
+            # but already while held, so that they match while the start barrier opens.
+            self._listen_to_neighbours()
+            if self._rejoin_timer is None and not driver.hold:
                 self.get_logger().info(
                     f'rejoining at step {driver.joining}: waiting for an estimate of '
                     f'in-neighbours {list(self.neighbours)}')
                 self._rejoin_timer = self.wall_timer(max(self.cfg.rejoin_timeout, 0.01),
                                                      self._rejoin_fallback)
-        elif driver.finished or driver.busy:
+        elif self.subs_neighbour_estimate and (driver.finished or driver.busy):
             self._drop_neighbour_estimates()
 
     def _listen_to_neighbours(self):
@@ -45,7 +47,6 @@ class RejoinMixin:
         self.get_logger().warning(
             f'left behind: finished step {finished} while the network is beyond step '
             f'{finished + self.driver.catch_up}; skipping to step {joining} and rejoining')
-        self._listen_to_neighbours()
         self._after_measurement()
 
     def _neighbour_estimate_callback(self, j):

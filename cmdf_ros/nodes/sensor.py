@@ -158,9 +158,8 @@ class SensorNode(RejoinMixin, common.CmdfNode):
         for j, sub in zip(ins, self.subs_round):
             barrier.expect(common.sensor_topic(j, 'consensus'), sub.get_publisher_count, 1)
         # A restarted sensor starts from an in-neighbour's posterior (docs/NETWORK.md, Rejoin):
-        # listen to their estimates until it is known whether this is a fresh start.
+        # it subscribes to their estimates once its first measurement shows it is one.
         self.subs_neighbour_estimate = []
-        self._listen_to_neighbours()
         self._rejoin_timer = None
         self.wait_for_start(cfg.ready_timeout)
         self._faults_logged = {}
