@@ -17,7 +17,9 @@ package (the code before a change), right after this one's, with DIR as the work
 and first on PYTHONPATH. ``--breakdown`` prints what one sensor process's memory is made of
 (RSS after each stage of its start, and the Python objects after the node is created,
 tracemalloc), for this checkout and every baseline. The aims of issue 14 are printed at the
-end (not asserted). Not a test: the figures depend on the machine (2 shared cores here).
+end (not asserted), the memory aim beside the floor: the RSS of a member of bench/barrier.py's
+floor on the same ring (forks with rclpy and one node, without numpy, carrying the network's
+samples, computing nothing). Not a test: the figures depend on the machine (2 shared cores here).
 """
 
 import argparse
@@ -28,10 +30,14 @@ import sys
 import tempfile
 import time
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(HERE)
 sys.path.insert(0, REPO)
 sys.path.insert(0, os.path.join(REPO, 'test'))
+sys.path.insert(0, HERE)
 
+import bench_network  # noqa: E402
+from cmdf_ros.core.scenario import load_scenario  # noqa: E402
 from cmdf_ros.tools import launch  # noqa: E402
 import netutil  # noqa: E402
 from test_scale import scale_scenario  # noqa: E402
@@ -166,7 +172,22 @@ def breakdown(tmp, checkout=None):
     return ast.literal_eval(res.stdout.strip().splitlines()[-1])
 
 
-def print_aims(rows):
+def floor_rss(N, L, tmp):
+    """
+    Return the RSS in MB of the largest member of the floor on the ring of N (bench/barrier.py).
+
+    The floor's members are forks, as cmdf-launch's nodes are, and carry every DDS sample of
+    the network's step at its sizes (lockstep), with rclpy and one node each, no numpy and
+    nothing computed: what a process of this design takes here before any of cmdf_ros.
+    """
+    scenario = load_scenario(scale_scenario(os.path.join(tmp, f'ring{N}.yaml'), N, L, 100))
+    sizes = bench_network.message_sizes(scenario)
+    return bench_network.run_barrier(scenario, 100, sizes, 120.0,
+                                     os.path.join(tmp, f'log_floor{N}'), io='lockstep',
+                                     fork=True)['rss_mb']
+
+
+def print_aims(rows, floors):
     """Print the aims of issue 14 that this benchmark measures, with what this checkout reaches."""
     print('\naims (issue 14; not asserted):')
     for r in rows:
@@ -179,6 +200,11 @@ def print_aims(rows):
             v = r['pss_mb_per_process']
             print(f'  N={r["N"]:3d}: PSS per sensor process {v:6.1f} MB (aim <= {aim:g}): '
                   f'{"met" if v <= aim else "NOT met"} (shared pages divided among sharers)')
+            if r['N'] in floors:
+                f = floors[r['N']]
+                print(f'           the floor takes  {f:6.1f} MB RSS per member (rclpy and a '
+                      f'node, no numpy, the same samples): the aim is '
+                      f'{"within" if f <= aim else "below"} it')
         if r['N'] == 100:
             v, aim = r['steps_per_s'], AIMS['steps_per_s_100']
             print(f'  N=100: {v:6.1f} steps/s (aim >= {aim:g}): '
@@ -240,7 +266,9 @@ def main():
                   f'{r["steps_per_s"]:.1f} | {r["rss_mb_per_sensor"]:.1f} | '
                   f'{r["rss_mb_per_process"]:.1f} | {r["pss_mb_per_process"]:.1f} | '
                   f'{r["first_s"]:.2f} |')
-        print_aims(rows)
+        floors = {N: floor_rss(N, a.L, tmp) for N in sorted({r['N'] for r in rows
+                                                             if r['per_process'] == 1})}
+        print_aims(rows, floors)
     return 0
 
 
