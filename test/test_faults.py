@@ -491,12 +491,23 @@ def test_a_paused_sensor_skips_its_backlog_and_rejoins(tmp_path):
     merged = _merge_late(records)
     has3 = [r['k'] for r in merged if '3' in r['estimates']]
     gaps = [k for k in range(has3[0], has3[-1]) if k not in has3]
-    assert gaps and min(gaps) >= paused_at - 5, (paused_at, gaps[:5])
-    first = max(gaps) + 1
-    rejoin = merged[first - 1]['estimates']['3']['rejoin']
-    assert rejoin[0] in scenario.in_neighbours(3) and rejoin[1] == first - 1, rejoin
     assert has3[-1] == steps
-    # Back in full consensus soon after the rejoin, for good.
+    if gaps:
+        assert min(gaps) >= paused_at - 5, (paused_at, gaps[:5])
+        first = max(gaps) + 1
+        rejoin = merged[first - 1]['estimates']['3']['rejoin']
+        assert rejoin[0] in scenario.in_neighbours(3) and rejoin[1] == first - 1, rejoin
+    else:
+        # Every sample of the paused steps was still delivered (reliable, KEEP_ALL) and the
+        # host worked through them faster than the rate: nothing had to be skipped (4 runs
+        # in 47 on a quiet host; usually the transport's queues overflow during the pause,
+        # the repairs come late and the backlog is left). Exact all the same.
+        assert has3 == list(range(1, steps + 1)), has3
+        # Caught up: from some step on its estimates are in time again, well before the end.
+        first = next(k for k in range(paused_at, steps + 1)
+                     if all('3' in r['estimates'] for r in records[k - 1:]))
+        assert first <= steps - 50, first
+    # Back in full consensus soon after the rejoin (or the backlog), for good.
     for r in records[first + 10:]:
         e = r['estimates']['3']
         assert np.abs(np.array(e['coefficients']) - WL[2]).max() < 1e-12, (r['k'], e)
