@@ -18,12 +18,18 @@ class RejoinMixin:
     """The rejoin part of SensorNode."""
 
     def _after_measurement(self):
-        """Once the first measurement tells a fresh start from a rejoin, act on it."""
+        """
+        While the driver is rejoining, listen to the in-neighbours' estimates; time it out.
+
+        Called at every measurement (the first one tells a restart), at the release of the
+        start barrier and at a catch-up. The readers are dropped as the rejoin ends
+        (`_drop_neighbour_estimates`), so nothing is left to do when it is not rejoining.
+        """
         driver = self.driver
         if driver.joining is not None:
-            # Subscribed only now, not at every start (two readers a sensor, created and
-            # dropped again by every fresh start: at N = 100 a seventh of the start's CPU),
-            # but already while held, so that they match while the start barrier opens.
+            # Subscribed only now, not at every start (one reader per in-neighbour, created
+            # and dropped again by every fresh start: at N = 100 a seventh of the start's
+            # CPU), but already while held, so that they match while the start barrier opens.
             self._listen_to_neighbours()
             if self._rejoin_timer is None and not driver.hold:
                 self.get_logger().info(
@@ -31,8 +37,6 @@ class RejoinMixin:
                     f'in-neighbours {list(self.neighbours)}')
                 self._rejoin_timer = self.wall_timer(max(self.cfg.rejoin_timeout, 0.01),
                                                      self._rejoin_fallback)
-        elif self.subs_neighbour_estimate and (driver.finished or driver.busy):
-            self._drop_neighbour_estimates()
 
     def _listen_to_neighbours(self):
         if not self.subs_neighbour_estimate:

@@ -226,6 +226,11 @@ class SensorNode(RejoinMixin, common.CmdfNode):
                                f'step {start.network})')
         if start.kind == 'start':
             self.driver.start_at(start.first)
+        else:
+            # Joining a running network: its first timed step rejoins (docs/NETWORK.md). The
+            # readers of the neighbours' estimates now, so that they match in the steps
+            # before it (the rejoin timeout starts with that step).
+            self._listen_to_neighbours()
         if self.steps:
             self.last_step = start.network + self.steps - 1
         self._begin_steps()
