@@ -562,6 +562,9 @@ def test_phi_f_of_one_sensor_is_the_stacked_form():
         _close(phi_f_of(sc, sc.N), phi_terms(sc).phi_f[sc.N - 1])
     with pytest.raises(ValueError, match='^L: '):
         phi_f_of(sc, 1, -1)
+    for bad in (0, sc.N + 1, True):
+        with pytest.raises(ValueError, match='^sensor id must be in 1'):
+            phi_f_of(sc, bad)
 
 
 _THM3_ITEMS = {

@@ -286,6 +286,8 @@ def test_arrays_are_read_only_and_scenario_is_frozen():
         assert not arr.flags.writeable
         with pytest.raises(ValueError):
             arr[...] = 0.0
+        with pytest.raises(ValueError):
+            arr.setflags(write=True)     # nor made writable again (shared by a process's nodes)
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.L = 5
     with pytest.raises(dataclasses.FrozenInstanceError):

@@ -20,13 +20,20 @@ SYMMETRY_RTOL = 1e-9
 
 
 def frozen(value):
-    """Return a read-only float64 array holding value (no copy if it already is one)."""
+    """
+    Return a read-only float64 array holding value (no copy if it already is one).
+
+    A view of a read-only copy: numpy lets the owner of an array make it writable again,
+    not a view of a read-only base, and the nodes of one process share a loaded scenario.
+    """
     if (isinstance(value, np.ndarray) and value.dtype == np.float64
             and not value.flags.writeable):
         return value
     arr = np.array(value, dtype=np.float64)
     arr.setflags(write=False)
-    return arr
+    view = arr.view()
+    view.setflags(write=False)
+    return view
 
 
 def check_keys(mapping, path, required, optional=(), order=None, expected=None, hints=None):

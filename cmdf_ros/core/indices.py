@@ -105,10 +105,10 @@ def phi_f_of(scenario, i, L=None):
     needs for its own covariance check, without the N x N power and the N sensors' terms
     (at N = 100 a tenth of a sensor_group's start, ten times per process).
     """
+    row = np.eye(scenario.N)[scenario.sensor_index(i)]
     L = scenario.L if L is None else int(L)
     if L < 0:
         raise ValueError(f'L: must be >= 0, got {L}')
-    row = np.eye(scenario.N)[i - 1]
     for _ in range(L):
         row = row @ scenario.W
     out = np.zeros((scenario.n, scenario.n))

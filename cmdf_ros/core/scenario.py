@@ -175,19 +175,21 @@ class Scenario:
         """Return the paths of the actual covariances not given, e.g. ('model.Q', ...)."""
         return missing_actual(self)
 
-    def in_neighbours(self, i):
-        """Return the 1-based ids j != i with ``W[i - 1, j - 1] > 0``, ascending."""
+    def sensor_index(self, i):
+        """Return the 0-based index of sensor id i; ValueError unless i is in 1..N."""
         if isinstance(i, bool) or int(i) != i or not 1 <= i <= self.N:
             raise ValueError(f'sensor id must be in 1..{self.N}, got {i!r}')
-        row = self.W[int(i) - 1]
-        return tuple(j + 1 for j in range(self.N) if j != int(i) - 1 and row[j] > 0)
+        return int(i) - 1
+
+    def in_neighbours(self, i):
+        """Return the 1-based ids j != i with ``W[i - 1, j - 1] > 0``, ascending."""
+        a = self.sensor_index(i)
+        return tuple(j + 1 for j in range(self.N) if j != a and self.W[a, j] > 0)
 
     def out_neighbours(self, i):
         """Return the 1-based ids k != i with ``W[k - 1, i - 1] > 0`` (who uses i), ascending."""
-        if isinstance(i, bool) or int(i) != i or not 1 <= i <= self.N:
-            raise ValueError(f'sensor id must be in 1..{self.N}, got {i!r}')
-        column = self.W[:, int(i) - 1]
-        return tuple(k + 1 for k in range(self.N) if k != int(i) - 1 and column[k] > 0)
+        a = self.sensor_index(i)
+        return tuple(k + 1 for k in range(self.N) if k != a and self.W[k, a] > 0)
 
     def with_L(self, L):
         """Return a copy with ``consensus_rounds`` set to L (an integer >= 0), all else kept."""
@@ -259,7 +261,7 @@ def load_scenario(path):
 @functools.lru_cache(maxsize=8)
 def _load_text(source, text):
     """
-    Return the scenario of file `source` with contents `text`, parsed once per process.
+    Return the scenario of file `source` with contents `text`, parsed once (of 8 files).
 
     Keyed by the contents, so an edited file is parsed again. The 10 sensors of a
     sensor_group each load the same file (at N = 100 an 11 kB file, about 10 ms to parse,
