@@ -469,7 +469,9 @@ def test_a_paused_sensor_skips_its_backlog_and_rejoins(tmp_path):
 
     Working through its backlog it would run degraded for ever on a starved machine (its
     neighbours' messages of those steps are gone); it skips to its neighbours' step and
-    rejoins from a neighbour's estimate, and the record shows it, exact throughout.
+    rejoins from a neighbour's estimate, and the record shows it, exact throughout. When every
+    message of the paused steps still came and the host is fast enough, it catches up on its
+    backlog instead, and the record must show that.
     """
     name, steps, rate = 'cv2d', 400, 25
     scenario = load_scenario(netutil.scenario_path(name))
@@ -506,7 +508,8 @@ def test_a_paused_sensor_skips_its_backlog_and_rejoins(tmp_path):
         # Caught up: from some step on its estimates are in time again, well before the end.
         first = next(k for k in range(paused_at, steps + 1)
                      if all('3' in r['estimates'] for r in records[k - 1:]))
-        assert first <= steps - 50, first
+        # The pause left it behind (4 s at 25 steps/s), and it came back well before the end.
+        assert paused_at + 25 <= first <= steps - 50, (paused_at, first)
     # Back in full consensus soon after the rejoin (or the backlog), for good.
     for r in records[first + 10:]:
         e = r['estimates']['3']
