@@ -18,8 +18,9 @@ and first on PYTHONPATH. ``--breakdown`` prints what one sensor process's memory
 (RSS after each stage of its start, and the Python objects after the node is created,
 tracemalloc), for this checkout and every baseline. The aims of issue 14 are printed at the
 end (not asserted), the memory aim beside the floor: the RSS of a member of bench/barrier.py's
-floor on the same ring (forks with rclpy and one node, without numpy, carrying the network's
-samples, computing nothing). Not a test: the figures depend on the machine (2 shared cores here).
+floor on the same ring (forks with rclpy and one node, without numpy, carrying every kind of
+sample of the network at its sizes, computing nothing). Not a test: the figures depend on the
+machine (2 shared cores here).
 """
 
 import argparse
@@ -176,9 +177,10 @@ def floor_rss(N, L, tmp):
     """
     Return the RSS in MB of the largest member of the floor on the ring of N (bench/barrier.py).
 
-    The floor's members are forks, as cmdf-launch's nodes are, and carry every DDS sample of
-    the network's step at its sizes (lockstep), with rclpy and one node each, no numpy and
-    nothing computed: what a process of this design takes here before any of cmdf_ros.
+    The floor's members are forks, as cmdf-launch's nodes are, and carry every kind of DDS
+    sample of the network's step at its sizes (lockstep; barrier.L = 5 rounds, not `L`: the
+    rounds change the traffic, not what a process holds), with rclpy and one node each, no
+    numpy and nothing computed: what a process of this design takes here before cmdf_ros.
     """
     scenario = load_scenario(scale_scenario(os.path.join(tmp, f'ring{N}.yaml'), N, L, 100))
     sizes = bench_network.message_sizes(scenario)
@@ -200,11 +202,13 @@ def print_aims(rows, floors):
             v = r['pss_mb_per_process']
             print(f'  N={r["N"]:3d}: PSS per sensor process {v:6.1f} MB (aim <= {aim:g}): '
                   f'{"met" if v <= aim else "NOT met"} (shared pages divided among sharers)')
-            if r['N'] in floors:
-                f = floors[r['N']]
-                print(f'           the floor takes  {f:6.1f} MB RSS per member (rclpy and a '
-                      f'node, no numpy, the same samples): the aim is '
-                      f'{"within" if f <= aim else "below"} it')
+            f = floors.get(r['N'])
+            if isinstance(f, str):
+                print(f'           the floor could not be measured: {f}')
+            elif f is not None:
+                print(f'           the floor\'s largest member {f:6.1f} MB RSS (rclpy and a node, '
+                      f'no numpy, the same kinds of samples): the floor is '
+                      f'{"under" if f <= aim else "over"} the aim')
         if r['N'] == 100:
             v, aim = r['steps_per_s'], AIMS['steps_per_s_100']
             print(f'  N=100: {v:6.1f} steps/s (aim >= {aim:g}): '
@@ -266,8 +270,12 @@ def main():
                   f'{r["steps_per_s"]:.1f} | {r["rss_mb_per_sensor"]:.1f} | '
                   f'{r["rss_mb_per_process"]:.1f} | {r["pss_mb_per_process"]:.1f} | '
                   f'{r["first_s"]:.2f} |')
-        floors = {N: floor_rss(N, a.L, tmp) for N in sorted({r['N'] for r in rows
-                                                             if r['per_process'] == 1})}
+        floors = {}
+        for N in sorted({r['N'] for r in rows if r['per_process'] == 1}):
+            try:
+                floors[N] = floor_rss(N, a.L, tmp)
+            except (RuntimeError, OSError, subprocess.SubprocessError) as err:
+                floors[N] = str(err).splitlines()[0]     # the aims are printed all the same
         print_aims(rows, floors)
     return 0
 
