@@ -16,6 +16,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 from cmdf_ros.core.cmdf import run_network
 from cmdf_ros.core.scenario import load_scenario
@@ -233,3 +234,47 @@ def test_use_sim_time_makes_the_steps_follow_clock(tmp_path):
         for i in range(1, scenario.N + 1):
             np.testing.assert_allclose(r['estimates'][str(i)]['x'], x[k, i - 1], rtol=1e-9,
                                        atol=1e-12)
+
+
+def test_a_sensor_restarted_in_a_timed_network_rejoins_from_a_neighbour(tmp_path):
+    """
+    Sensor 3 of a time-triggered network SIGKILLed from outside, started again 1 s later.
+
+    It joins the running network (its flag says so) and starts from an in-neighbour's
+    estimate (`rejoin` = (j, s)), not from x0, P0: its readers of the neighbours' estimates
+    are created when the join is decided, before its first step.
+    """
+    scenario = load_scenario(netutil.scenario_path('robots_gps'))
+    steps = 100
+    record = tmp_path / 'rec.jsonl'
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        proc = netutil.start(netutil.launch_argv(
+            'robots_gps', steps, record, dom, extra=['--simulate', '--restart-after', '1.0']),
+            env)
+        try:
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and (
+                    not record.exists() or len(record.read_text().splitlines()) < 20):
+                time.sleep(0.05)
+            pid = netutil.node_pid('sensor_3', proc.pid)
+            assert pid is not None, 'sensor_3 not found'
+            os.kill(pid, signal.SIGKILL)
+            rc, out, err = netutil.finish(proc, 150)
+        finally:
+            netutil.stop(proc)
+    assert rc == 0, err
+    assert 'restarted sensor 3' in err
+    records = netutil.read_record(record)
+    by_k = {r['k']: dict(r['estimates']) for r in records}
+    for r in records:
+        for key, late in r.get('late_estimates', {}).items():
+            for e in late:
+                by_k.setdefault(e['k'], {})[key] = e
+    ks = sorted(by_k)
+    has3 = [k for k in ks if '3' in by_k[k]]
+    gone = [k for k in ks if has3[0] < k < has3[-1] and k not in has3]
+    assert gone, 'sensor 3 was never absent'
+    back = min(k for k in has3 if k > max(gone))
+    rejoin = by_k[back]['3']['rejoin']
+    assert rejoin[0] in scenario.in_neighbours(3) and rejoin[1] == back - 1, rejoin
