@@ -182,7 +182,7 @@ def floor_rss(N, L, tmp):
     rounds change the traffic, not what a process holds), with rclpy and one node each, no
     numpy and nothing computed: what a process of this design takes here before cmdf_ros.
     """
-    scenario = load_scenario(scale_scenario(os.path.join(tmp, f'ring{N}.yaml'), N, L, 100))
+    scenario = load_scenario(scale_scenario(os.path.join(tmp, f'floor{N}.yaml'), N, L, 100))
     sizes = bench_network.message_sizes(scenario)
     return bench_network.run_barrier(scenario, 100, sizes, 120.0,
                                      os.path.join(tmp, f'log_floor{N}'), io='lockstep',

@@ -49,6 +49,11 @@ def _inv(A):
     return sym(np.linalg.inv(A))
 
 
+def _nominal_information(s):
+    """Return A_j = H_j^T (R^u_j)^-1 H_j of sensor `s` (what its filter believes)."""
+    return s.H.T @ np.linalg.solve(s.R_nominal, s.H)
+
+
 def sensor_terms(scenario):
     """
     Return the per-sensor matrices (A, B, C, D), each (N, n, n), defined in the module doc.
@@ -56,7 +61,7 @@ def sensor_terms(scenario):
     B, C and D are None when the scenario does not give the actual covariances.
     """
     if not scenario.has_actual:
-        A = [s.H.T @ np.linalg.solve(s.R_nominal, s.H) for s in scenario.sensors]
+        A = [_nominal_information(s) for s in scenario.sensors]
         return sym(np.array(A)), None, None, None
     A, B, C, D = [], [], [], []
     for s in scenario.sensors:
@@ -113,8 +118,7 @@ def phi_f_of(scenario, i, L=None):
         row = row @ scenario.W
     out = np.zeros((scenario.n, scenario.n))
     for j in np.flatnonzero(row):
-        s = scenario.sensors[j]
-        out += scenario.N * row[j] * (s.H.T @ np.linalg.solve(s.R_nominal, s.H))
+        out += scenario.N * row[j] * _nominal_information(scenario.sensors[j])
     return sym(out)
 
 
