@@ -104,17 +104,25 @@ def ring_scenario(path, N):
 
 # Network ------------------------------------------------------------------------------------
 
-def run_network(path, steps, mode, timeout, log_dir, auth=True, checkout=None, extra=()):
+def record_path(log_dir, mode, auth=True, checkout=None, extra=()):
+    """Return the file of the record of `run_network` with these arguments."""
+    tag = ('' if auth else '_noauth') + ('' if checkout is None else '_base') + ''.join(extra)
+    return os.path.join(log_dir, f'record_{mode}{tag}.jsonl')
+
+
+def run_network(path, steps, mode, timeout, log_dir, auth=True, checkout=None, extra=(),
+                beside=None):
     """
     Run cmdf-launch; return (steps/s of the slowest sensor, seconds to the first step).
 
     The rate comes from the sensors' publish stamps in the record; the first step is the time
     from starting cmdf-launch to the last sensor's estimate of step 1. `checkout`: run the
-    package of that directory instead of this one; `extra`: more cmdf-launch options.
+    package of that directory instead of this one; `extra`: more cmdf-launch options;
+    `beside(env)`: start another process (a Popen) in the run's domain first, stopped after.
     """
-    tag = ('' if auth else '_noauth') + ('' if checkout is None else '_base') + ''.join(extra)
-    record = os.path.join(log_dir, f'record_{mode}{tag}.jsonl')
+    record = record_path(log_dir, mode, auth, checkout, extra)
     domain, lock = launch.pick_domain()
+    other = None
     try:
         argv = [sys.executable, '-m', 'cmdf_ros.tools.launch', path, '--steps', str(steps),
                 '--L', str(L), '--record', record, '--json', '--domain-id', str(domain),
@@ -127,6 +135,8 @@ def run_network(path, steps, mode, timeout, log_dir, auth=True, checkout=None, e
         env = netutil.ros_env(domain, log_dir)
         if checkout is not None:
             env['PYTHONPATH'] = checkout + os.pathsep + env['PYTHONPATH']
+        if beside is not None:
+            other = beside(env)
         began = time.time()
         with open(os.path.join(log_dir, 'launch.out'), 'w+') as out, \
                 open(os.path.join(log_dir, 'launch.err'), 'w+') as err:
@@ -136,6 +146,8 @@ def run_network(path, steps, mode, timeout, log_dir, auth=True, checkout=None, e
             err.seek(0)
             stderr = err.read()
     finally:
+        if other is not None:
+            netutil.stop(other)
         if lock is not None:
             lock.close()
     if proc.returncode != 0:

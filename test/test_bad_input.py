@@ -166,6 +166,18 @@ def test_forged_traffic_changes_no_estimate(tmp_path):
     print(f'forged {report["total"]} messages ({len(report["kinds"])} kinds); counted forged '
           f'by the sensors: {forged}')
     assert forged > 0, report
+    # Every sensor that counted forged messages said so in its log, throttled (nodes.
+    # logthrottle): a line at most every 5 s of the run, not one a message.
+    said = {}
+    for path in (tmp_path / 'log_forged').iterdir():
+        text = path.read_text(errors='replace')
+        for key in dirty[-1]['estimates']:
+            if f'[sensor_{key}]' in text:
+                said[key] = said.get(key, 0) + text.count('without a valid authentication tag')
+    seconds = dirty[-1]['estimates']['1']['stamp'] - dirty[0]['estimates']['1']['stamp']
+    for key, est in dirty[-1]['estimates'].items():
+        if est['counters']['forged']:
+            assert 1 <= said.get(key, 0) <= seconds / 5 + 2, (key, said, seconds)
 
 
 # Broken scenarios and parameters ------------------------------------------------------------

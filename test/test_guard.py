@@ -297,6 +297,7 @@ def test_a_failed_publish_is_logged_not_a_crash():
     from types import SimpleNamespace
 
     from cmdf_ros.nodes.guard import NetworkGuard
+    from cmdf_ros.nodes.logthrottle import LogThrottle
     from rclpy._rclpy_pybind11 import RCLError
 
     logged = []
@@ -308,7 +309,7 @@ def test_a_failed_publish_is_logged_not_a_crash():
     def refuse(msg):
         raise RCLError('Failed to publish: cannot publish data, at ...')
 
-    node = SimpleNamespace(get_logger=Logger)
+    node = SimpleNamespace(throttled=LogThrottle(Logger()))
     pub = SimpleNamespace(topic_name='/s2/consensus', publish=refuse)
     NetworkGuard.send(node, pub, b'raw')
     assert logged == ['/s2/consensus: a message could not be published and is lost (Failed '
@@ -316,6 +317,41 @@ def test_a_failed_publish_is_logged_not_a_crash():
     sent = []
     NetworkGuard.send(node, SimpleNamespace(topic_name='/x', publish=sent.append), b'ok')
     assert sent == [b'ok'] and len(logged) == 1
+
+
+def test_a_throttled_line_is_decided_before_the_logger_is_called():
+    """
+    LogThrottle: the first line of a key, then none of it for `period` s, keys apart.
+
+    rclpy's own throttle (throttle_duration_sec) finds the call site by inspect on every call,
+    about 0.2 ms even for a line it suppresses: the suppressed lines must not reach it.
+    """
+    from cmdf_ros.nodes.logthrottle import LogThrottle
+
+    now, calls = [100.0], []
+
+    class Logger:
+        def warning(self, text, **kwargs):
+            calls.append(('warning', text, kwargs))
+
+        def error(self, text, **kwargs):
+            calls.append(('error', text, kwargs))
+
+    log = LogThrottle(Logger(), clock=lambda: now[0])
+    assert log('forged', 'warning', 'a') is True
+    for dt in (0.0, 1.0, 4.999):
+        now[0] = 100.0 + dt
+        assert log('forged', 'warning', 'b') is False
+    assert log('malformed', 'error', 'c') is True       # another key is not throttled by it
+    now[0] = 105.0
+    assert log('forged', 'warning', 'd') is True        # the period has passed
+    assert log('forged', 'warning', 'e') is False
+    assert log('identify', 'warning', 'f', period=30.0) is True
+    now[0] = 134.0
+    assert log('identify', 'warning', 'g', period=30.0) is False
+    assert log('forged', 'warning', 'h') is True
+    assert calls == [('warning', 'a', {}), ('error', 'c', {}), ('warning', 'd', {}),
+                     ('warning', 'f', {}), ('warning', 'h', {})]
 
 
 def test_the_two_publisher_check_waits_from_the_endpoints_matching_not_the_flags():

@@ -29,6 +29,7 @@ from ..codec.auth import load_key
 from ..codec.auth import Signer
 from ..core.fingerprint import differences
 from ..core.fingerprint import fingerprint
+from .logthrottle import LogThrottle
 
 NAME_WAIT = 1.0
 """Seconds the two-publisher check waits at most for the node names of the publishers."""
@@ -62,6 +63,7 @@ class NetworkGuard:
                 self.signer = Signer(load_key(self.cfg.auth_key_file), self.cfg.run_id)
             except AuthKeyError as err:
                 raise ParamError('auth_key_file', str(err)) from None
+        self.throttled = LogThrottle(self.get_logger())
         self._forged_topics = {}
         self._aborting = None
         self._sensors_seen = set()
@@ -97,7 +99,7 @@ class NetworkGuard:
                 self.abort(f'a ready flag from {err.problem}: {self.get_name()} runs '
                            f'{self.cfg.scenario}')
             else:
-                self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+                self.throttled('flag', 'warning', str(err))
             return None
         differ = differences(self.fingerprint, flag.fingerprint)
         if differ:
@@ -272,9 +274,8 @@ class NetworkGuard:
         try:
             publisher.publish(msg)
         except RCLError as err:
-            self.get_logger().error(f'{publisher.topic_name}: a message could not be published '
-                                    f'and is lost ({str(err).splitlines()[0]})',
-                                    throttle_duration_sec=5.0)
+            self.throttled('publish', 'error', f'{publisher.topic_name}: a message could not be '
+                           f'published and is lost ({str(err).splitlines()[0]})')
 
     def authentic(self, topic, raw):
         """
@@ -286,8 +287,8 @@ class NetworkGuard:
         if self.signer is None or self.signer.verify(topic, raw):
             return True
         self._forged_topics[topic] = self._forged_topics.get(topic, 0) + 1
-        self.get_logger().warning(
+        self.throttled(
+            'forged', 'warning',
             f'{topic}: dropped a message without a valid authentication tag (forged, or '
-            f'another key or run id; {self._forged_topics[topic]} so far)',
-            throttle_duration_sec=5.0)
+            f'another key or run id; {self._forged_topics[topic]} so far)')
         return False

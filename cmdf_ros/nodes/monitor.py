@@ -102,7 +102,7 @@ class MonitorNode(common.CmdfNode):
 
     def _log(self, level, text):
         if level == 'warning':
-            return self.get_logger().warning(text, throttle_duration_sec=5.0)
+            return self.throttled('core', 'warning', text)
         self.get_logger().info(text)
 
     def _steady_message(self):
@@ -152,7 +152,7 @@ class MonitorNode(common.CmdfNode):
         try:
             truth = self._truth.decode(msg)
         except codec.CodecError as err:
-            self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+            self.throttled('truth', 'warning', str(err))
             return
         self._publish(self.core.add_truth(truth, time.monotonic()))
 
@@ -167,7 +167,7 @@ class MonitorNode(common.CmdfNode):
             try:
                 est = self._estimates[i].decode(msg, i)
             except codec.CodecError as err:
-                self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+                self.throttled('estimate', 'warning', str(err))
                 return
             self._publish(self.core.add_estimate(est, time.monotonic()))
         return callback
@@ -208,7 +208,7 @@ class MonitorNode(common.CmdfNode):
 
     def _on_identified(self, found):
         if found.result is None:
-            self.get_logger().warning(found.summary(self.core.ids), throttle_duration_sec=30.0)
+            self.throttled('identify', 'warning', found.summary(self.core.ids), period=30.0)
             return
         self.pub_identified.publish(self._identified.encode(found.k, found.result))
         self.get_logger().info(f'identified: {found.summary(self.core.ids)}')

@@ -256,7 +256,7 @@ class PlantNode(common.CmdfNode):
                 # who the sender went without matter here.
                 step, _, went_without = self._estimates[i].decode_liveness(msg, i)
             except codec.CodecError as err:
-                self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+                self.throttled('estimate', 'warning', str(err))
                 return
             was_absent = i in self.collector.absent
             if was_absent:

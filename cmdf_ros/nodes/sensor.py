@@ -274,9 +274,9 @@ class SensorNode(RejoinMixin, common.CmdfNode):
                 (driver.busy or driver.finished)
                 and meas.step > driver.collecting[0] + MEASUREMENT_WINDOW):
             driver.counters.inc('foreign')
-            self.get_logger().warning(f'measurement of step {meas.step} dropped: implausible '
-                                      f'(running step {driver.collecting[0]})',
-                                      throttle_duration_sec=5.0)
+            self.throttled('implausible', 'warning',
+                           f'measurement of step {meas.step} dropped: implausible (running '
+                           f'step {driver.collecting[0]})')
             return
         driver.on_measurement(meas.step, meas.y)
         if self._first_step is None:
@@ -334,8 +334,8 @@ class SensorNode(RejoinMixin, common.CmdfNode):
         else:
             self._last_good = (np.array(x), np.array(P))
         if health:
-            self.get_logger().error(f'step {step}: {problems or codec.health_text(health)}',
-                                    throttle_duration_sec=5.0)
+            self.throttled('health', 'error',
+                           f'step {step}: {problems or codec.health_text(health)}')
         rejoin = driver.rejoined if (driver.rejoined is not None
                                      and step == driver.rejoined[1] + 1) else (0, 0)
         y, nu, S = driver.used
@@ -350,8 +350,7 @@ class SensorNode(RejoinMixin, common.CmdfNode):
         if faults != self._faults_logged:
             # Dropped input (stale, duplicate, foreign, malformed ...): logged, throttled.
             self._faults_logged = faults
-            self.get_logger().warning(f'step {step}: dropped input so far {faults}',
-                                      throttle_duration_sec=5.0)
+            self.throttled('faults', 'warning', f'step {step}: dropped input so far {faults}')
         if self.last_step and step >= self.last_step:
             faults = self.driver.counters.faults()
             self.get_logger().info(f'done after step {step}'
@@ -360,7 +359,7 @@ class SensorNode(RejoinMixin, common.CmdfNode):
 
     def _malformed(self, err):
         self.driver.counters.inc('malformed')
-        self.get_logger().warning(str(err), throttle_duration_sec=5.0)
+        self.throttled('malformed', 'warning', str(err))
 
 
 def main(args=None):

@@ -67,8 +67,7 @@ class StartFlags:
         """
         now = ros_now(self.node)
         if now <= 0.0:
-            self.node.get_logger().info('waiting for the clock (/clock, use_sim_time)',
-                                        throttle_duration_sec=5.0)
+            self.node.throttled('clock', 'info', 'waiting for the clock (/clock, use_sim_time)')
             timer = self.node.wall_timer(0.05, lambda: (self.node.destroy_timer(timer),
                                                         self.ready()))
             return None
@@ -164,10 +163,10 @@ class TimedInput:
         if stamp > ros_now(self.node) + self.timing.period:
             # Not yet possible: the driver's clock is ahead (hosts not synchronised).
             self.counters.inc('foreign')
-            self.node.get_logger().warning(
+            self.node.throttled(
+                'future', 'warning',
                 f'{self.topic}: measurement stamped {stamp - ros_now(self.node):.3f} s in the '
-                'future; is the driver\'s clock synchronised with this host\'s? dropped',
-                throttle_duration_sec=5.0)
+                'future; is the driver\'s clock synchronised with this host\'s? dropped')
             return
         status = self.windows.add((header.sec, header.nanosec), y)
         if status in ('superseded', 'late', 'stale'):
@@ -177,7 +176,7 @@ class TimedInput:
 
     def _bad(self, text):
         self.counters.inc('malformed')
-        self.node.get_logger().warning(text + '; dropped', throttle_duration_sec=5.0)
+        self.node.throttled('input', 'warning', text + '; dropped')
 
     def begin(self, first):
         """Run steps from `first` on (earlier windows are forgotten)."""
