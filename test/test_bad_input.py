@@ -240,6 +240,8 @@ def test_every_broken_scenario_through_every_executable(tmp_path):
     ('plant', ['-p', 'mode:=3'], 'mode'),
     ('plant', ['-p', 'seed:=-5'], 'seed'),
     ('plant', ['-p', 'rate:=-1.0'], 'rate'),
+    ('plant', ['-p', 'mode:=rate', '-p', 'rate:=0.0', '-p', 'steps:=10001'],
+     'rate: 0 (all steps at once) needs steps <= 10000, not 10001'),
     ('plant', ['-p', 'wait_for_monitor:=maybe'], 'wait_for_monitor'),
     ('plant', ['-p', 'ready_timeout:=-1.0'], 'ready_timeout'),
     ('monitor', ['-p', 'sigma_f_rtol:=-1.0'], 'sigma_f_rtol'),

@@ -35,6 +35,7 @@ def refused(*options):
     (('--steps', '0', '--timeout', '7'), 0, 7.0),
     (('--timeout', '0'), 30, 0.0),
     (('--steps', '3', '--timeout', '12.5'), 3, 12.5),
+    (('--mode', 'rate', '--rate', '0', '--steps', '10000'), 10000, 300.0),   # the most at once
 ])
 def test_validation_derives_steps_and_timeout(options, steps, timeout):
     """Steps default to the scenario's, the timeout to 300 s unless the run is unbounded."""
@@ -82,6 +83,8 @@ def test_kill_spec_refused(text):
      '--restart-after: needs one process per sensor (--sensors-per-process 1)'),
     (('--mode', 'rate', '--rate', '0', '--steps', '0'),
      '--rate 0 (all steps at once) needs --steps > 0'),
+    (('--mode', 'rate', '--rate', '0', '--steps', '10001'),
+     '--rate 0 (all steps at once) needs --steps <= 10000, not 10001: a sensor drops'),
     (('--plot', 'out.jpg'), "--plot: expected a file name ending in .png, got 'out.jpg'"),
     (('--namespace', 'cmdf'), '--namespace: expected an absolute ROS namespace'),
     (('--params-file', '/nonexistent/p.yaml'), '--params-file: no such file'),

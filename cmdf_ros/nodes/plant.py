@@ -25,6 +25,7 @@ from . import common
 from .common import param
 from .. import codec
 from ..core.simulate import Plant
+from ..protocol.consensus import MEASUREMENT_WINDOW
 from ..protocol.joins import StepCollector
 from ..protocol.startup import ReadyFlags
 
@@ -86,6 +87,10 @@ class PlantNode(common.CmdfNode):
         self.steps = common.resolve_steps(cfg.steps, scenario)
         if cfg.mode == 'rate' and cfg.rate == 0 and not self.steps:
             raise common.ParamError('rate', '0 (all steps at once) needs a finite steps')
+        if cfg.mode == 'rate' and cfg.rate == 0 and self.steps > MEASUREMENT_WINDOW:
+            raise common.ParamError(
+                'rate', f'0 (all steps at once) needs steps <= {MEASUREMENT_WINDOW}, not '
+                f'{self.steps}: a sensor drops a measurement that far ahead of its own step')
         self.seed = scenario.seed if cfg.seed < 0 else cfg.seed
         self.lockstep = cfg.mode == 'lockstep'
         self.hold_steps = set(_steps_list(cfg.hold_steps))

@@ -28,11 +28,9 @@ from .. import codec
 from ..core.cmdf import SensorFilter
 from ..core.indices import phi_f_of
 from ..protocol.consensus import ConsensusDriver
+from ..protocol.consensus import MEASUREMENT_WINDOW
 from ..protocol.deadline import AutoDeadline
 from ..protocol.health import covariance_watch
-
-MEASUREMENT_WINDOW = 10000
-"""A measurement more steps than this ahead of the step running is dropped as foreign."""
 
 KILL_NOTE = 'fault injection: SIGKILL'
 """Start of the stderr line a sensor writes just before kill_at kills it (cmdf-launch reads it)."""

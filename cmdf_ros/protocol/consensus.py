@@ -17,6 +17,14 @@ from ..codec import FAULT_COUNTERS
 from ..core.cmdf import RoundTerms
 from .deadline import AutoDeadline
 
+MEASUREMENT_WINDOW = 10000
+"""
+A measurement more steps than this ahead of the step running is dropped as foreign.
+
+So a plant may run at most this far ahead of the sensors: `--rate 0` (every step at once)
+is refused for more steps (cmdf-launch, the plant).
+"""
+
 
 class Counters:
     """Named event counts (`COUNTER_NAMES`)."""

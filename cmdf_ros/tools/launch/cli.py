@@ -18,6 +18,7 @@ from .runner import finish_run_dir, PROG, run
 from .. import plots
 from ..cli import CliError, EXIT_FAILED, EXIT_OK, float_at_least, int_at_least, one_line
 from ..cli import Parser
+from ...protocol.consensus import MEASUREMENT_WINDOW
 from ...protocol.record import read_record
 from ...protocol.record import read_record_slim
 
@@ -265,6 +266,10 @@ def validate(args):
         timeout = DEFAULT_TIMEOUT if steps else 0.0
     if args.mode == 'rate' and args.rate == 0 and steps == 0:
         raise CliError('--rate 0 (all steps at once) needs --steps > 0')
+    if args.mode == 'rate' and args.rate == 0 and steps > MEASUREMENT_WINDOW:
+        raise CliError(f'--rate 0 (all steps at once) needs --steps <= {MEASUREMENT_WINDOW}, '
+                       f'not {steps}: a sensor drops a measurement that far ahead of its own '
+                       'step as implausible; for a longer run use --rate HZ or lockstep')
     return Checked(scenario, steps, timeout)
 
 
