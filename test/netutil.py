@@ -8,6 +8,8 @@ directory; PYTHONPATH starts with this checkout so the children run the code und
 
 import contextlib
 import os
+import pathlib
+import re
 import signal
 import subprocess
 import sys
@@ -179,6 +181,17 @@ def wait_gone(pids, timeout):
     while any(map(alive, pids)) and time.monotonic() < deadline:
         time.sleep(0.1)
     return [pid for pid in pids if alive(pid)]
+
+
+def ros_log_lines(log_dir):
+    """Return {node name: [text of each line]} of the ROS log files in `log_dir`."""
+    lines = {}
+    for path in pathlib.Path(log_dir).glob('*.log'):
+        for line in path.read_text(errors='replace').splitlines():
+            m = re.match(r'\[[A-Z]+\] \[[0-9.]+\] \[([^\]]+)\]: (.*)', line)
+            if m:
+                lines.setdefault(m[1], []).append(m[2])
+    return lines
 
 
 def shm_clean():

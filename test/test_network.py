@@ -82,6 +82,15 @@ def test_two_networks_at_once_equal_the_core_runner(tmp_path, L, preload):
                 netutil.stop(p)
     for name, (rc, out, err, record) in results.items():
         _check_run(rc, out, err, record, name, L, runs[name], STEPS)
+        # Each node's ROS log file (ROS_LOG_DIR) ends with its last line, though the run is
+        # shorter than the 5 s after which rcl's logging flushes it (nodes.logfile).
+        logged = netutil.ros_log_lines(tmp_path / f'log_{name}')
+        N = load_scenario(netutil.scenario_path(name)).N
+        last = {'plant': f'done: {STEPS} steps', 'monitor': f'done: {STEPS} steps'}
+        last.update({f'sensor_{i}': f'done after step {STEPS}' for i in range(1, N + 1)})
+        for node, text in last.items():
+            assert any(line.startswith(text) for line in logged.get(node, ())), (
+                name, node, logged.get(node, [])[-3:], sorted(logged))
 
 
 def test_monitor_publishes_the_offline_indices(tmp_path):

@@ -27,6 +27,7 @@ from rclpy.qos import ReliabilityPolicy
 from rclpy.task import Future
 
 from .guard import NetworkGuard
+from .logfile import close_log_file
 # The parameter helpers, re-exported: nodes write common.param, common.ParamError, ...
 from .params import AUTO_DEADLINE_CAP  # noqa: F401
 from .params import AUTO_DEADLINE_FLOOR  # noqa: F401
@@ -360,7 +361,7 @@ def _shutdown():
 
     rclpy_logging_fini was seen to hang for ever holding the GIL at the end of a sensor
     (faulthandler: rclpy/context.py _logging_fini, from try_shutdown), where no watchdog
-    thread can run. The process ends right after this, and every log line is already written.
+    thread can run. The process ends right after this (`_leave`, which closes the log file).
     """
     context = rclpy.get_default_context()
     context._logging_initialized = False
@@ -379,4 +380,5 @@ def _leave(status, executor):
     """
     sys.stdout.flush()
     sys.stderr.flush()
+    close_log_file()
     os._exit(status)
