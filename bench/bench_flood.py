@@ -2,19 +2,21 @@
 """
 A network under a flood of forged traffic: what dropping it costs, beside the same run without.
 
-    python bench/bench_flood.py [--steps 600] [--per-step 0,10,40] [--repeat 1] [--baseline DIR]
+    python bench/bench_flood.py [--steps 1500] [--repeat 1] [--baseline DIR]
 
 case5's network (N = 5, L = 5; F = 0.9 instead of 2, so that a long run stays finite) in
 lockstep under cmdf-launch with authentication, and beside it, in the
-same domain, test/injector.py --forge: on every step it sees, a batch of `per-step`
-well-formed forged messages (untagged, zero tag, another key, real messages moved to another
-sensor's topic) on the sensors' consensus and measurement topics and the estimate topics.
+same domain, test/injector.py --forge: on every step it sees, one message of every forged
+kind on every sensor's consensus, measurement and estimate topics (well-formed: untagged, a
+zero tag, another key, a real message moved to another sensor's topic; about 11 a sensor),
+as fast as the injector (one Python process) keeps up.
 Every node must drop them (counted forged); test_bad_input proves the estimates do not move.
 What this prints is the price: the network's steps/s, CPU per step by process kind, and the
-forged messages the sensors dropped per second (their counters in the record), per flood
-size, for this checkout and for every `--baseline DIR` (e.g. the code before a change), in
-the same run. A dropped message costs an HMAC check, a counter and, at most every 5 s, a
-log line (nodes.logthrottle: rclpy's own throttle cost about 0.2 ms for every call).
+forged messages the sensors dropped per second (their counters in the record), with and
+without the flood, for this checkout and for every `--baseline DIR` (e.g. the code before a
+change), in the same run. A dropped message costs an HMAC check, a counter and, at most
+every 5 s, a log line (nodes.logthrottle: rclpy's own throttle cost about 0.2 ms for every
+call).
 
 Runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a free domain id per run and ROS_LOG_DIR
 in a temporary directory (bench_network.run_network).
@@ -47,12 +49,11 @@ def stable_case5(path):
     return path
 
 
-def injector(path, per_step, timeout):
+def injector(path, timeout):
     """Return `beside` for bn.run_network: the forging injector in the run's domain."""
     def start(env):
         return netutil.start([sys.executable, INJECTOR, path, '--forge', '--count',
-                              str(10 ** 9), '--per-step', str(per_step), '--timeout',
-                              str(timeout)], env)
+                              str(10 ** 9), '--timeout', str(timeout)], env)
     return start
 
 
@@ -65,9 +66,9 @@ def forged_per_s(record):
     return sum(e['counters']['forged'] for e in last.values()) / seconds
 
 
-def run(path, per_step, a, tmp, checkout=None):
-    """Run one network (with a flood of `per_step` if > 0); return its figures."""
-    beside = injector(path, per_step, a.timeout) if per_step else None
+def run(path, flood, a, tmp, checkout=None):
+    """Run one network (with the injector's flood beside it if `flood`); return its figures."""
+    beside = injector(path, a.timeout) if flood else None
     rate, _, cpu = bn.run_network(path, a.steps, 'lockstep', a.timeout, tmp,
                                   checkout=checkout, beside=beside)
     return {'steps_per_s': rate, 'cpu': cpu,
@@ -77,24 +78,22 @@ def run(path, per_step, a, tmp, checkout=None):
 def main():
     """Run the benchmark; print one line per checkout and flood size."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    ap.add_argument('--steps', type=int, default=600)
-    ap.add_argument('--per-step', default='0,10,40',
-                    help='flood sizes: forged messages per step seen (comma-separated)')
+    ap.add_argument('--steps', type=int, default=1500)
     ap.add_argument('--repeat', type=int, default=1)
     ap.add_argument('--timeout', type=float, default=180.0)
     ap.add_argument('--baseline', metavar='DIR', action='append', default=[],
                     help='also run the checkout in DIR, same run (repeatable)')
     a = ap.parse_args()
-    sizes = [int(x) for x in a.per_step.split(',')]
     checkouts = [('this', None)] + [(os.path.basename(os.path.normpath(d)), os.path.abspath(d))
                                     for d in a.baseline]
     tmp = tempfile.mkdtemp(prefix='cmdf_flood_')
     path = stable_case5(os.path.join(tmp, 'case5_stable.yaml'))
     for rep in range(a.repeat):
-        for per_step in sizes:
+        for flood in (False, True):
             for name, checkout in checkouts:
-                row = run(path, per_step, a, tmp, checkout)
-                print(f'{rep} {name:10s} flood {per_step:3d}/step: '
+                row = run(path, flood, a, tmp, checkout)
+                # A flood whose injector died is a run without one: the forged/s column says so.
+                print(f'{rep} {name:10s} {"flood" if flood else "no flood":8s}: '
                       f'{row["steps_per_s"]:6.1f} steps/s, forged dropped '
                       f'{row["forged_per_s"]:7.0f}/s, CPU per step {bn._cpu_text(row["cpu"])}',
                       flush=True)

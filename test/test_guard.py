@@ -354,6 +354,28 @@ def test_a_throttled_line_is_decided_before_the_logger_is_called():
                      ('warning', 'f', {}), ('warning', 'h', {})]
 
 
+def test_a_throttled_line_may_change_level_on_a_real_rclpy_logger():
+    """
+    A real rclpy logger takes LogThrottle's info, warning and error lines mixed, in any order.
+
+    rclpy ties a call site to the first severity logged from it and raises ValueError for
+    another ('Logger severity cannot be changed between calls'): all of LogThrottle's lines
+    come from its own file, so one line for every level would have crashed a sensor at its
+    first health error after a warning (seen in a replay test).
+    """
+    from cmdf_ros.nodes.logthrottle import LogThrottle
+    import rclpy.logging
+
+    now = [0.0]
+    log = LogThrottle(rclpy.logging.get_logger('cmdf_test_throttle'), clock=lambda: now[0])
+    for key, level in [('a', 'warning'), ('b', 'error'), ('c', 'info'), ('a', 'error'),
+                       ('d', 'warning'), ('b', 'info')]:
+        now[0] += 10.0
+        assert log(key, level, f'{key} at {level}') is True
+    with pytest.raises(ValueError, match="level: expected 'info', 'warning' or 'error'"):
+        log('e', 'fatal', 'x')
+
+
 def test_the_two_publisher_check_waits_from_the_endpoints_matching_not_the_flags():
     """
     NetworkGuard.duplicates_settled: `exclusive_settle` s from when every own endpoint matched.

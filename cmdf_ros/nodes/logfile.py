@@ -18,19 +18,27 @@ import threading
 LIBRARY = 'librcl_logging_spdlog.so'
 """rcl's logging backend (rcl_logging_interface), as loaded by rcl."""
 
+RCUTILS = 'librcutils.so'
+"""Where the output handler of every log line is set (rcutils_logging_set_output_handler)."""
+
 
 def close_log_file(timeout=1.0):
     """
     Flush and close this process's ROS log file; True if done within `timeout` s.
 
-    Only right before the process ends: rcl still thinks its logger is there, and a log
-    line after this would go to a logger that is gone. A process without the library
-    loaded (another logging backend) gets False, and its file is left as it is.
+    Only right before the process ends. First every later line (another thread's) is sent to
+    the console only: rcl's handler would still hand it to the backend, whose logger is then
+    gone (a segfault, seen). A process without these libraries loaded (another logging
+    backend) gets False, and its file is left as it is.
     """
     try:
         library = ctypes.CDLL(LIBRARY, mode=os.RTLD_NOLOAD)
+        rcutils = ctypes.CDLL(RCUTILS, mode=os.RTLD_NOLOAD)
     except OSError:
         return False
+    handler = rcutils.rcutils_logging_set_output_handler
+    handler.argtypes, handler.restype = [ctypes.c_void_p], None
+    handler(ctypes.cast(rcutils.rcutils_logging_console_output_handler, ctypes.c_void_p))
     worker = threading.Thread(target=library.rcl_logging_external_shutdown,
                               name='log-file-close', daemon=True)
     worker.start()

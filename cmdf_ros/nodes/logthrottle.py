@@ -34,5 +34,17 @@ class LogThrottle:
         if last is not None and now - last < period:
             return False
         self._last[key] = now
-        getattr(self._logger, level)(text)
+        self._emit(level, text)
         return True
+
+    def _emit(self, level, text):
+        # rclpy ties a call site (file and line) to the severity first logged from it, and
+        # raises ValueError for another: one line per level.
+        if level == 'info':
+            self._logger.info(text)
+        elif level == 'warning':
+            self._logger.warning(text)
+        elif level == 'error':
+            self._logger.error(text)
+        else:
+            raise ValueError(f"level: expected 'info', 'warning' or 'error', got {level!r}")
