@@ -92,11 +92,12 @@ def main():
         for flood in (False, True):
             for name, checkout in checkouts:
                 row = run(path, flood, a, tmp, checkout)
-                # A flood whose injector died is a run without one: the forged/s column says so.
+                # A flood whose injector died or never matched is a run without one.
+                dud = ' (NO FORGED MESSAGE ARRIVED)' if flood and not row['forged_per_s'] else ''
                 print(f'{rep} {name:10s} {"flood" if flood else "no flood":8s}: '
                       f'{row["steps_per_s"]:6.1f} steps/s, forged dropped '
-                      f'{row["forged_per_s"]:7.0f}/s, CPU per step {bn._cpu_text(row["cpu"])}',
-                      flush=True)
+                      f'{row["forged_per_s"]:7.0f}/s, CPU per step {bn._cpu_text(row["cpu"])}'
+                      f'{dud}', flush=True)
     return 0
 
 
