@@ -8,7 +8,8 @@ case5's network (N = 5, L = 5; F = 0.9 so that any number of steps stays finite)
 process with the classes the nodes use, called as the nodes call them: per sensor and step
 the measurement verified and decoded, the rounds encoded, signed, verified and decoded
 (codec, codec.auth), the driver and filter (protocol.consensus, core.cmdf), the covariance
-check and the estimate encoded and signed; per step the monitor verifies and decodes every
+check and the estimate encoded and signed (the plant's messages are made before the clock
+runs); per step the monitor verifies and decodes every
 estimate, decodes the truth and runs MonitorCore with the consistency check (protocol.datacheck,
 as the monitor's defaults; `--no-check`: without) and writes the record row (to /dev/null).
 What DDS and rclpy add (taking, dispatching and publishing each sample) is not here: that
@@ -38,11 +39,27 @@ from cmdf_ros.core.indices import phi_f_of  # noqa: E402
 from cmdf_ros.core.scenario import load_scenario  # noqa: E402
 from cmdf_ros.core.simulate import simulate  # noqa: E402
 from cmdf_ros.nodes.monitor_params import MonitorParams  # noqa: E402
+from cmdf_ros.nodes.params import AUTO_DEADLINE_CAP, round_deadline  # noqa: E402
+from cmdf_ros.nodes.sensor_params import SensorParams  # noqa: E402
 from cmdf_ros.protocol.consensus import ConsensusDriver  # noqa: E402
-from cmdf_ros.protocol.datacheck import DataCheck  # noqa: E402
+from cmdf_ros.protocol.deadline import AutoDeadline  # noqa: E402
 from cmdf_ros.protocol.health import covariance_watch  # noqa: E402
 from cmdf_ros.protocol.monitoring import MonitorCore  # noqa: E402
 from cmdf_ros.protocol.record import RecordWriter  # noqa: E402
+
+
+def verified(signer, topic, raw):
+    """Return `raw` if its tag is right for `topic` (as the nodes check, not an assert)."""
+    if not signer.verify(topic, raw):
+        raise RuntimeError(f'{topic}: a message failed authentication')
+    return raw
+
+
+def deadline(s):
+    """Return the sensor's default round deadline, as nodes.sensor builds it (auto)."""
+    setting = SensorParams().round_deadline
+    seconds = round_deadline(setting, s)
+    return AutoDeadline(seconds, cap=max(AUTO_DEADLINE_CAP, seconds)) if setting < 0 else seconds
 
 
 class Network:
@@ -60,19 +77,21 @@ class Network:
         self.measurement = {i: codec.MeasurementCodec(m[i - 1], i, tagged=True)
                             for i in range(1, N + 1)}
         self.truth_codec = codec.TruthCodec(n, m)       # the truth carries no tag
+        # The plant's side, encoded and signed before the clock runs.
+        self.measured = [[self.signer.sign(f'/s{i}/measurement', self.measurement[i].encode_raw(
+            k, self.meas[k - 1][i - 1])) for i in range(1, N + 1)] for k in range(1, steps + 1)]
+        self.truths = [self.truth_codec.encode_raw(k, self.truth[k], self.meas[k - 1])
+                       for k in range(1, steps + 1)]
+        self.last_good, self.faults_logged = {}, {}
         self.drivers, self.watches, self.queue, self.out = {}, {}, [], []
         for i in range(1, N + 1):
             f = SensorFilter(s, i, s.L)
             self.drivers[i] = ConsensusDriver(f, s.L, self._sender(i), self._estimator(i),
-                                              rejoin=True)
+                                              deadline=deadline(s), rejoin=True)
             self.watches[i] = covariance_watch(s, phi_f_of(s, i, s.L), 'P')
         self.readers = {i: [j for j in self.drivers if i in self.drivers[j].neighbours]
                         for i in self.drivers}
-        defaults = MonitorParams()
-        datacheck = DataCheck(s, defaults.consistency_window, defaults.consistency_confirm,
-                              0, defaults.identify_lags, defaults.identify_Q_structure,
-                              defaults.identify_R_structure, 0,
-                              log=lambda *a: None) if check else None
+        datacheck = MonitorParams().data_check(s, lambda *a: None) if check else None
         self.monitor = MonitorCore(s, steps, record=True, check=datacheck)
         self.monitor.start(0.0)
         self.record = RecordWriter(os.devnull)
@@ -93,10 +112,14 @@ class Network:
             driver = self.drivers[i]
             health, _ = self.watches[i].check(P)
             health |= 0 if np.all(np.isfinite(x)) else 1
+            self.last_good[i] = (np.array(x), np.array(P))
             y, nu, S = driver.used
             self.out.append((i, topic, self.signer.sign(topic, self.estimate[i].encode_raw(
                 step, i, time.time(), x, P, counters, driver.coefficients, (0, 0), health,
                 driver.missed, y=y, y_stamp=None, innovation=nu, innovation_cov=S))))
+            faults = driver.counters.faults()
+            if faults != self.faults_logged.get(i):
+                self.faults_logged[i] = faults
         return send
 
     def run(self, first, last):
@@ -104,23 +127,18 @@ class Network:
         for k in range(first, last + 1):
             t0 = time.perf_counter()
             for i in range(1, self.s.N + 1):
-                topic = f'/s{i}/measurement'
-                raw = self.signer.sign(topic, self.measurement[i].encode_raw(
-                    k, self.meas[k - 1][i - 1]))
-                assert self.signer.verify(topic, raw)
+                raw = verified(self.signer, f'/s{i}/measurement', self.measured[k - 1][i - 1])
                 got = self.measurement[i].decode(raw)
                 self.drivers[i].on_measurement(got.step, got.y)
             while self.queue:
                 j, i, topic, raw = self.queue.pop(0)
-                assert self.signer.verify(topic, raw)
-                m = self.consensus.decode(raw, i)
+                m = self.consensus.decode(verified(self.signer, topic, raw), i)
                 self.drivers[j].on_round(m.step, m.rnd, m.sender, (m.U, m.V, m.c, m.flat))
             t1 = time.perf_counter()
-            raw = self.truth_codec.encode_raw(k, self.truth[k], self.meas[k - 1])
-            rows = self.monitor.add_truth(self.truth_codec.decode(raw), 0.0)
+            rows = self.monitor.add_truth(self.truth_codec.decode(self.truths[k - 1]), 0.0)
             for i, topic, raw in self.out:
-                assert self.signer.verify(topic, raw)
-                rows += self.monitor.add_estimate(self.estimate[i].decode(raw, i), 0.0)
+                rows += self.monitor.add_estimate(
+                    self.estimate[i].decode(verified(self.signer, topic, raw), i), 0.0)
             self.out.clear()
             for res in rows:
                 self.record.write(res.row)
