@@ -90,7 +90,8 @@ class PlantNode(common.CmdfNode):
         if cfg.mode == 'rate' and cfg.rate == 0 and self.steps > MEASUREMENT_WINDOW:
             raise common.ParamError(
                 'rate', f'0 (all steps at once) needs steps <= {MEASUREMENT_WINDOW}, not '
-                f'{self.steps}: a sensor drops a measurement that far ahead of its own step')
+                f'{self.steps}: a sensor drops a measurement that far ahead of its own step '
+                'as implausible; for a longer run use a rate > 0 or mode lockstep')
         self.seed = scenario.seed if cfg.seed < 0 else cfg.seed
         self.lockstep = cfg.mode == 'lockstep'
         self.hold_steps = set(_steps_list(cfg.hold_steps))
