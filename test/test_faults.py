@@ -547,3 +547,40 @@ def test_default_deadline_costs_one_floor_not_five_seconds(tmp_path):
     dropped = sum(r['estimates'][k]['counters']['dropped'] for r in records[-1:]
                   for k in r['estimates'])
     assert dropped > 0
+
+
+def test_a_sensor_wedged_at_exit_is_stopped_once_the_run_is_complete(tmp_path):
+    """
+    A sensor whose teardown holds the GIL for good does not fail a complete run.
+
+    Seen once in CI: a sensor_group, done after its last step, stuck in
+    Publisher.wait_for_all_acked with the GIL taken; its exit watchdog (a Python thread)
+    could not run, faulthandler ended it 25 s later with status 1, and cmdf-launch failed a
+    run whose record was complete (a single sensor's such death passed as a fault, after
+    27 s). Here sensor 2, in a sensor_group with sensor 1, holds the GIL 60 s once done
+    (wedge_at_exit): cmdf-launch stops the group LINGER_S after the record is complete and
+    the other nodes have ended, says so, and exits 0; every step is in the record.
+    """
+    from cmdf_ros.nodes.common import EXIT_GRACE
+    from cmdf_ros.tools.launch.runner import LINGER_S
+
+    # Its own watchdog gets the first chance; faulthandler (2 EXIT_GRACE + 5 s) comes later.
+    assert EXIT_GRACE < LINGER_S < 2 * EXIT_GRACE + 5.0
+    name, steps = 'case5', 10
+    params = tmp_path / 'wedge.yaml'
+    params.write_text('sensor_2:\n  ros__parameters:\n    wedge_at_exit: 60.0\n')
+    record = tmp_path / 'rec.jsonl'
+    with netutil.domain() as dom:
+        env = netutil.ros_env(dom, tmp_path / 'log')
+        argv = netutil.launch_argv(name, steps, record, dom, timeout=TIMEOUT,
+                                   extra=['--params-file', str(params),
+                                          '--sensors-per-process', '2'])
+        began = time.monotonic()
+        rc, out, err = netutil.finish(netutil.start(argv, env), TIMEOUT + 30)
+        took = time.monotonic() - began
+    assert rc == 0, err
+    assert 'warning: sensors_1-2 still running' in err and 'the run is complete' in err, err
+    assert took < 45.0, took                    # not the wedge's 60 s, nor faulthandler's end
+    records = netutil.read_record(record)
+    assert [r['k'] for r in records] == list(range(1, steps + 1))
+    assert all(len(r['estimates']) == 5 for r in records)

@@ -344,6 +344,7 @@ def run_nodes(make_nodes, prog, args=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         status = group.exit_code
     finally:
+        _wedge(nodes)
         if rclpy.ok():
             # The last samples of every node that finished (also before a Ctrl-C), at once.
             flush(*(pub for node in nodes if node.done.done() for pub in node.flushed))
@@ -353,6 +354,15 @@ def run_nodes(make_nodes, prog, args=None):
             node.destroy_node()
         _shutdown()
     _leave(status, executor)
+
+
+def _wedge(nodes):
+    """Fault injection `wedge_at_exit`: hold the GIL in a C call, as a hung teardown did."""
+    seconds = max((getattr(getattr(n, 'cfg', None), 'wedge_at_exit', 0.0) for n in nodes),
+                  default=0.0)
+    if seconds > 0:
+        import ctypes
+        ctypes.PyDLL(None).sleep(int(seconds + 0.5))    # PyDLL: the GIL stays taken
 
 
 def _shutdown():

@@ -42,3 +42,8 @@ class SensorParams(common.NodeParams):
         '', "Fault injection (cmdf-launch --kill I@K:R): 'K:R' makes this sensor SIGKILL "
             "itself right after its round-R pair of step K was acknowledged, mid-step; "
             "empty = never.")
+    wedge_at_exit: float = param(
+        0.0, 'Fault injection (tests): once done, hold the GIL this many seconds before '
+             'shutting down, as a teardown stuck in a C call did (no thread of the node can '
+             'run; cmdf-launch stops it when the rest of the run is complete); 0 = never.',
+        common.at_least(0.0))

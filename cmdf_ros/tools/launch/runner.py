@@ -24,6 +24,25 @@ from ...protocol.record import RecordTail
 
 PROG = 'cmdf-launch'
 
+LINGER_S = 15.0
+"""
+Seconds a sensor process may still run once the last step is recorded and every other node
+has ended; then it is stopped with a warning, not counted a failure: its work is in the
+record. Longer than a node's own exit watchdog (nodes.common.EXIT_GRACE, 10 s: it exits with
+its status), shorter than its faulthandler (25 s: status 1), which is all that can end a
+node whose teardown holds the GIL in a C call that never returns (seen once: a sensor_group
+in Publisher.wait_for_all_acked after its last step, CI).
+"""
+
+
+def _lingering(children, done, steps):
+    """Return the sensor processes still running after a complete run, else []."""
+    if not steps or done < steps:
+        return []
+    if any(c.poll() != 0 for c in children if not c.name.startswith('sensor')):
+        return []
+    return [c for c in children if c.poll() is None and not c.killed and not c.restarted]
+
 
 @dataclass(frozen=True)
 class RunResult:
@@ -87,6 +106,7 @@ def run(args, checked, stream=None):
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     status = EXIT_OK
     started = time.monotonic()
+    complete = None         # when the record was complete and only sensors still ran
 
     def report_fault(text):
         err.write(f'\n{PROG}: fault: {text} (+{time.monotonic() - started:.2f} s)\n')
@@ -144,6 +164,15 @@ def run(args, checked, stream=None):
                 break
             if faults.finished(children):
                 tail.poll()
+                break
+            lingering = _lingering(children, done, steps)
+            complete = (complete or time.monotonic()) if lingering else None
+            if lingering and time.monotonic() - complete > LINGER_S:
+                progress.close()
+                err.write(f'{PROG}: warning: {", ".join(c.name for c in lingering)} still '
+                          f'running {LINGER_S:g} s after the last step was recorded and the '
+                          'other nodes had ended (a shutdown that hangs); stopped, the run is '
+                          'complete\n')
                 break
             progress.update(done, '' if done else 'waiting for discovery')
             if timeout and time.monotonic() - started > timeout:
