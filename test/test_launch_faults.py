@@ -197,3 +197,31 @@ def test_renice_reaches_every_thread_of_a_child(tmp_path):
     finally:
         child.signal(signal.SIGKILL)
         child.proc.wait()
+
+
+def test_only_sensors_whose_work_is_in_a_complete_record_may_be_stopped():
+    """
+    runner._finished_sensors: running sensor processes whose every sensor is in the last row.
+
+    A sensor that hung before its last step is not in it and is never stopped as done; nor is
+    anything before the record is complete, or a killed or restarted sensor.
+    """
+    import json
+    from types import SimpleNamespace
+
+    from cmdf_ros.tools.launch.runner import _finished_sensors
+
+    def child(name, status=None, killed=False, restarted=False):
+        return SimpleNamespace(name=name, poll=lambda: status, killed=killed,
+                               restarted=restarted)
+
+    last = json.dumps({'k': 10, 'estimates': {str(i): {} for i in (1, 2, 4, 5)}})
+    kids = [child('plant', 0), child('monitor', 0), child('sensors_1-2'), child('sensor_3'),
+            child('sensors_4-5'), child('sensor_6', 0), child('sensor_7', killed=True)]
+    names = [c.name for c in _finished_sensors(kids, 10, 10, last)]
+    assert names == ['sensors_1-2', 'sensors_4-5']          # sensor 3 never reported step 10
+    assert _finished_sensors(kids, 9, 10, last) == []       # the record is not complete
+    assert _finished_sensors(kids, 10, 0, last) == []       # an unbounded run never is
+    assert _finished_sensors(kids, 10, 10, None) == []
+    restarted = [child('sensor_1', restarted=True)]
+    assert _finished_sensors(restarted, 10, 10, last) == []

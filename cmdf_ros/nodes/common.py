@@ -357,12 +357,15 @@ def run_nodes(make_nodes, prog, args=None):
 
 
 def _wedge(nodes):
-    """Fault injection `wedge_at_exit`: hold the GIL in a C call, as a hung teardown did."""
+    """Fault injection `wedge_at_exit`: once done, hold the GIL in a C call, deaf to signals."""
     seconds = max((getattr(getattr(n, 'cfg', None), 'wedge_at_exit', 0.0) for n in nodes),
                   default=0.0)
-    if seconds > 0:
+    if seconds > 0 and all(n.done.done() for n in nodes):
         import ctypes
-        ctypes.PyDLL(None).sleep(int(seconds + 0.5))    # PyDLL: the GIL stays taken
+        import signal
+        # As the hang that was seen: only SIGKILL (or faulthandler) ends it.
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        ctypes.PyDLL(None).sleep(int(min(seconds, 3600.0) + 0.5))   # PyDLL: GIL kept
 
 
 def _shutdown():

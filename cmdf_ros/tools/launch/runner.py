@@ -6,7 +6,9 @@ Progress and failures go to a stream (stderr); what the run ended with comes bac
 """
 
 from dataclasses import dataclass
+import json
 import os
+import re
 import shutil
 import signal
 import sys
@@ -26,22 +28,37 @@ PROG = 'cmdf-launch'
 
 LINGER_S = 15.0
 """
-Seconds a sensor process may still run once the last step is recorded and every other node
-has ended; then it is stopped with a warning, not counted a failure: its work is in the
-record. Longer than a node's own exit watchdog (nodes.common.EXIT_GRACE, 10 s: it exits with
-its status), shorter than its faulthandler (25 s: status 1), which is all that can end a
-node whose teardown holds the GIL in a C call that never returns (seen once: a sensor_group
-in Publisher.wait_for_all_acked after its last step, CI).
+Seconds a sensor process may still run once the record is complete with its estimates of the
+last step; then, if every other node has ended, it is stopped with a warning, not counted a
+failure: its work is in the record. Longer than a node's own exit watchdog
+(nodes.common.EXIT_GRACE, 10 s after its last step: it exits with its status), shorter than
+its faulthandler (25 s: status 1), which is all that can end a node whose teardown holds the
+GIL in a C call that never returns (seen once: a sensor_group in Publisher.wait_for_all_acked
+after its last step, CI).
 """
 
+_SENSORS = re.compile(r'sensors?_(\d+)(?:-(\d+))?')
 
-def _lingering(children, done, steps):
-    """Return the sensor processes still running after a complete run, else []."""
-    if not steps or done < steps:
+
+def _finished_sensors(children, done, steps, last):
+    """
+    Return the sensor processes still running whose sensors all reported the last step.
+
+    Only when the record is complete (`done` of `steps` lines, `last` the last one): a
+    sensor that hung before its work was done is not in it, and stays a failure (timeout).
+    """
+    if not steps or done < steps or last is None:
         return []
-    if any(c.poll() != 0 for c in children if not c.name.startswith('sensor')):
-        return []
-    return [c for c in children if c.poll() is None and not c.killed and not c.restarted]
+    reported = set(json.loads(last).get('estimates', {}))
+    out = []
+    for c in children:
+        m = _SENSORS.fullmatch(c.name)
+        if m is None or c.poll() is not None or c.killed or c.restarted:
+            continue
+        ids = range(int(m[1]), int(m[2] or m[1]) + 1)
+        if all(str(i) in reported for i in ids):
+            out.append(c)
+    return out
 
 
 @dataclass(frozen=True)
@@ -106,7 +123,7 @@ def run(args, checked, stream=None):
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     status = EXIT_OK
     started = time.monotonic()
-    complete = None         # when the record was complete and only sensors still ran
+    complete = None         # since when the record is complete and sensors that made it run
 
     def report_fault(text):
         err.write(f'\n{PROG}: fault: {text} (+{time.monotonic() - started:.2f} s)\n')
@@ -165,9 +182,10 @@ def run(args, checked, stream=None):
             if faults.finished(children):
                 tail.poll()
                 break
-            lingering = _lingering(children, done, steps)
+            lingering = _finished_sensors(children, done, steps, tail.last)
             complete = (complete or time.monotonic()) if lingering else None
-            if lingering and time.monotonic() - complete > LINGER_S:
+            others = all(c.poll() == 0 for c in children if _SENSORS.fullmatch(c.name) is None)
+            if lingering and others and time.monotonic() - complete > LINGER_S:
                 progress.close()
                 err.write(f'{PROG}: warning: {", ".join(c.name for c in lingering)} still '
                           f'running {LINGER_S:g} s after the last step was recorded and the '
