@@ -9,6 +9,7 @@ import fcntl
 import functools
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -103,6 +104,24 @@ def child_env(domain, log_dir, base=None):
         if profile:
             env['FASTRTPS_DEFAULT_PROFILES_FILE'] = profile
     return env
+
+
+_SENSOR_NAME = re.compile(r'sensor_(\d+)(?:\.restart\d+)?|sensors_(\d+)-(\d+)')
+
+
+def sensor_ids(name):
+    """
+    Return (ids, group) of a child named by `node_commands` or a restart; ((), False) if no sensor.
+
+    sensor_<i> and sensor_<i>.restart<n> run sensor i alone, sensors_<a>-<b> (sensor_group)
+    the sensors a..b: group True.
+    """
+    m = _SENSOR_NAME.fullmatch(name)
+    if m is None:
+        return (), False
+    if m[1] is not None:
+        return (int(m[1]),), False
+    return tuple(range(int(m[2]), int(m[3]) + 1)), True
 
 
 def node_commands(args, scenario, record_path, auth=None, replayed=None):

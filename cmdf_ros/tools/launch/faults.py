@@ -6,6 +6,7 @@ import signal
 import time
 
 from .children import Child
+from .children import sensor_ids
 
 
 class Faults:
@@ -176,5 +177,5 @@ class Faults:
 
 def _sensor_of(name):
     """Return the sensor id of a child named sensor_<i> (or sensor_<i>.restart<n>), else None."""
-    match = re.fullmatch(r'sensor_(\d+)(\.restart\d+)?', name)
-    return int(match.group(1)) if match else None
+    ids, group = sensor_ids(name)
+    return ids[0] if ids and not group else None

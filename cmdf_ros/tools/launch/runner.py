@@ -8,7 +8,6 @@ Progress and failures go to a stream (stderr); what the run ended with comes bac
 from dataclasses import dataclass
 import json
 import os
-import re
 import shutil
 import signal
 import sys
@@ -16,6 +15,7 @@ import tempfile
 import time
 
 from .children import child_env, Child, clean_shm, MONITOR_NICE, node_commands, pick_domain
+from .children import sensor_ids
 from .children import stop_all
 from .faults import Faults
 from ..cli import CliError, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
@@ -37,8 +37,6 @@ GIL in a C call that never returns (seen once: a sensor_group in Publisher.wait_
 after its last step, CI).
 """
 
-_SENSORS = re.compile(r'sensors?_(\d+)(?:-(\d+))?')
-
 
 def _finished_sensors(children, done, steps, last):
     """
@@ -52,11 +50,9 @@ def _finished_sensors(children, done, steps, last):
     reported = set(json.loads(last).get('estimates', {}))
     out = []
     for c in children:
-        m = _SENSORS.fullmatch(c.name)
-        if m is None or c.poll() is not None or c.killed or c.restarted:
-            continue
-        ids = range(int(m[1]), int(m[2] or m[1]) + 1)
-        if all(str(i) in reported for i in ids):
+        ids, _ = sensor_ids(c.name)
+        if ids and c.poll() is None and not (c.killed or c.restarted) and all(
+                str(i) in reported for i in ids):
             out.append(c)
     return out
 
@@ -184,8 +180,8 @@ def run(args, checked, stream=None):
                 break
             lingering = _finished_sensors(children, done, steps, tail.last)
             complete = (complete or time.monotonic()) if lingering else None
-            others = all(c.poll() == 0 for c in children if _SENSORS.fullmatch(c.name) is None)
-            if lingering and others and time.monotonic() - complete > LINGER_S:
+            if lingering and time.monotonic() - complete > LINGER_S and all(
+                    c.poll() == 0 for c in children if not sensor_ids(c.name)[0]):
                 progress.close()
                 err.write(f'{PROG}: warning: {", ".join(c.name for c in lingering)} still '
                           f'running {LINGER_S:g} s after the last step was recorded and the '
