@@ -24,6 +24,8 @@ from typing import NamedTuple
 import numpy as np
 
 from .linalg import sym
+from .repeat import key_of
+from .repeat import Repeats
 
 
 class RoundTerms(NamedTuple):
@@ -98,7 +100,12 @@ def mix(weights, values):
 
 def predict(F, Q_nominal, x, P):
     """Return the prediction x_{k|k-1} = F x, P_{k|k-1} = F P F^T + Q^u."""
-    return F @ x, sym(F @ P @ F.T + Q_nominal)
+    return F @ x, predict_covariance(F, Q_nominal, P)
+
+
+def predict_covariance(F, Q_nominal, P):
+    """Return P_{k|k-1} = F P F^T + Q^u."""
+    return sym(F @ P @ F.T + Q_nominal)
 
 
 def correct(x_prior, P_prior, U, V):
@@ -107,12 +114,20 @@ def correct(x_prior, P_prior, U, V):
 
         P_{k|k} = (P_{k|k-1}^-1 + U)^-1,    x_{k|k} = P_{k|k} (P_{k|k-1}^-1 x_{k|k-1} + V)
     """
-    n = P_prior.shape[0]
-    eye = np.eye(n)
+    info_prior, P_post = correct_covariance(P_prior, U)
+    return correct_state(info_prior, P_post, x_prior, V), P_post
+
+
+def correct_covariance(P_prior, U):
+    """Return (P_{k|k-1}^-1, P_{k|k} = (P_{k|k-1}^-1 + U)^-1): no data enters them."""
+    eye = np.eye(P_prior.shape[0])
     info_prior = sym(np.linalg.solve(P_prior, eye))
-    P_post = sym(np.linalg.solve(info_prior + U, eye))
-    x_post = P_post @ (info_prior @ x_prior + V)
-    return x_post, P_post
+    return info_prior, sym(np.linalg.solve(info_prior + U, eye))
+
+
+def correct_state(info_prior, P_post, x_prior, V):
+    """Return x_{k|k} = P_{k|k} (P_{k|k-1}^-1 x_{k|k-1} + V)."""
+    return P_post @ (info_prior @ x_prior + V)
 
 
 class SensorFilter:
@@ -148,6 +163,8 @@ class SensorFilter:
         self.x = np.array(scenario.x0, dtype=float)
         self.P = np.array(scenario.P0, dtype=float)
         self.k = 0
+        self._repeats_prior = Repeats()
+        self._repeats_post = Repeats()
         self._prior = None
         self._last = None       # (y, x_{k|k-1}, P_{k|k-1}) of the last begin_step
 
@@ -170,7 +187,11 @@ class SensorFilter:
                                  f'({self.sensor.m},), got {y.shape}')
             if not np.all(np.isfinite(y)):
                 raise ValueError(f'sensor {self.sensor_id}: measurement is not finite: {y}')
-        self._prior = predict(s.F, s.Q_nominal, self.x, self.P)
+        # The covariances repeat once they have converged (core.repeat): P_{k|k-1} and
+        # (P_{k|k-1}^-1, P_{k|k}) are then looked up by their inputs' bytes, not recomputed.
+        P_prior = self._repeats_prior.get(
+            key_of(self.P), lambda: predict_covariance(s.F, s.Q_nominal, self.P))
+        self._prior = (s.F @ self.x, P_prior)
         self._last = (y,) + self._prior
         if y is None:
             return self._no_measurement
@@ -228,7 +249,9 @@ class SensorFilter:
         if self._prior is None:
             raise RuntimeError('finish() called before begin_step()')
         x_prior, P_prior = self._prior
-        self.x, self.P = correct(x_prior, P_prior, U, V)
+        info_prior, P_post = self._repeats_post.get(
+            key_of(P_prior, U), lambda: correct_covariance(P_prior, U))
+        self.x, self.P = correct_state(info_prior, P_post, x_prior, V), P_post
         self._prior = None
         self.k += 1
         return self.x, self.P

@@ -5,6 +5,8 @@ import numpy as np
 from ..codec import health_bits
 from ..core.health import check_covariance
 from ..core.health import healthy
+from ..core.repeat import key_of
+from ..core.repeat import Repeats
 from ..core.steady import unobservable_modes
 
 
@@ -33,9 +35,17 @@ class CovarianceWatch:
         self.unseen = tuple(unseen)
         self.name = name
         self.min_trace = float('inf')
+        self._repeats = Repeats()
 
     def check(self, P):
         """Return (bits, text) for P: 0 and '' when healthy."""
+        if self.unseen:
+            return self._check(P)
+        # Without the growth test the verdict is a function of P alone: a converged P, the
+        # same bytes every step (core.repeat), gets the verdict it got before.
+        return self._repeats.get(key_of(P), lambda: self._check(P))
+
+    def _check(self, P):
         h = check_covariance(P, reference_trace=self.reference_trace, name=self.name)
         bits = health_bits(h.codes)
         problems = list(h.problems)

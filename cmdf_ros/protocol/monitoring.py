@@ -27,6 +27,7 @@ from ..codec import Estimate
 from ..codec import health_text
 from ..codec import STATS_NAMES
 from ..core import indices
+from ..core import repeat
 
 HISTORY = 256
 """Steps of indices kept (and late estimates per sensor): how far back a catch-up can reach."""
@@ -66,6 +67,9 @@ class MonitorCore(SensorReports):
         self.sensors = {i: SensorState(i) for i in self.ids}
         self.watches = [covariance_watch(scenario, self.terms.phi_f[a], 'Sigma^f')
                         for a in range(self.N)]
+        self._repeats = repeat.Repeats()
+        self._order = repeat.Repeats()      # Sigma^t <= Sigma^f, by the same two matrices
+        self._repeatable = not any(w.unseen for w in self.watches)
         start = np.broadcast_to(scenario.P0, (self.N, self.n, self.n))
         # Without the actual covariances only Sigma^f can be computed (what the filter believes).
         self.keys = INDEX_KEYS if scenario.has_actual else ('sigma_f',)
@@ -256,17 +260,32 @@ class MonitorCore(SensorReports):
                       + f'; indices carried over steps {since + 1}..{k - 1}')
         return late
 
-    def _advance(self, ests):
-        """Return the indices of this step; a sensor absent or not finite keeps its last."""
-        old = self.state
-        res = self._index_step(self._terms(ests), old)
-        frozen = [a for a in range(self.N) if a + 1 not in ests]
+    def _covariances(self, terms, old, frozen):
+        """Return (indices, check_all's verdicts, finite) of a step; no data enters them."""
+        res = self._index_step(terms, old)
         new = {key: res[key].copy() if frozen else res[key] for key in self.keys}
         for key in self.keys if frozen else ():
             new[key][frozen] = old[key][frozen]
         checked = check_all(self.watches, new['sigma_f'], skip=frozen)
         finite = np.logical_and.reduce([np.isfinite(new[key]).all(axis=(1, 2))
                                         for key in self.keys])
+        return new, checked, finite
+
+    def _advance(self, ests):
+        """Return the indices of this step; a sensor absent or not finite keeps its last."""
+        old = self.state
+        terms = self._terms(ests)
+        frozen = [a for a in range(self.N) if a + 1 not in ests]
+        if terms is self.terms and not frozen and self._repeatable:
+            # Normal operation: the same terms each step, so the indices repeat (core.repeat).
+            # check_all keeps no state that its verdicts use when no watch looks for growth.
+            new, checked, finite = self._repeats.get(
+                repeat.key_of(*(old[key] for key in self.keys)),
+                lambda: self._covariances(terms, old, frozen))
+        else:
+            new, checked, finite = self._covariances(terms, old, frozen)
+        if not finite.all():
+            new = {key: new[key].copy() for key in self.keys}      # kept arrays are read-only
         for a in (a for a in range(self.N) if a + 1 in ests):
             s, (_, text), est = self.sensors[a + 1], checked[a], ests[a + 1]
             if est.health:
@@ -291,7 +310,8 @@ class MonitorCore(SensorReports):
         self.k = k
         sigma, sigma_f, sigma_t = (new.get(key) for key in INDEX_KEYS)
         overconfident = (np.zeros(self.N, dtype=bool) if sigma_t is None else
-                         ~np.isin(indices.loewner(sigma_t, sigma_f), ('<=', '=')))
+                         self._order.get(repeat.key_of(sigma_t, sigma_f), lambda: ~np.isin(
+                             indices.loewner(sigma_t, sigma_f), ('<=', '='))))
         # Every sensor at once: one numpy call per quantity, not one per sensor.
         present = tuple(i for i in self.ids if i in ests)
         rel_err = np.full(self.N, np.nan)

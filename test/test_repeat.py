@@ -1,0 +1,172 @@
+"""
+core.repeat: covariance results looked up by their inputs' bytes change no bit of anything.
+
+Each test runs the same arithmetic twice over a run long enough for the covariances to
+converge (so that they repeat and the look-ups hit), with events after convergence that make
+new inputs (missed measurements, changed coefficients): once as the package runs it, once
+with nothing kept (``Repeats(0)``, every step computed). Both must agree bit for bit, and
+the look-ups must have been used.
+"""
+
+import json
+import os
+
+from cmdf_ros import codec
+from cmdf_ros.core.cmdf import correct
+from cmdf_ros.core.cmdf import predict
+from cmdf_ros.core.cmdf import SensorFilter
+from cmdf_ros.core.indices import index_recursion
+from cmdf_ros.core.indices import phi_terms
+from cmdf_ros.core.repeat import key_of
+from cmdf_ros.core.repeat import Repeats
+from cmdf_ros.core.scenario import load_scenario
+from cmdf_ros.core.simulate import simulate
+from cmdf_ros.protocol.health import CovarianceWatch
+from cmdf_ros.protocol.monitoring import MonitorCore
+import numpy as np
+import pytest
+
+SCENARIOS = os.path.join(os.path.dirname(__file__), '..', 'config', 'scenarios')
+STEPS = 160
+MISSING = {(100, 2), (101, 2), (130, 5)}
+"""(step, sensor) without a measurement: after the covariances have converged (cv2d: 62)."""
+
+
+def _cv2d():
+    return load_scenario(os.path.join(SCENARIOS, 'cv2d.yaml'))
+
+
+def test_repeats_hands_back_the_kept_result_of_the_same_bytes_read_only():
+    """Same bytes: the kept object, no call; new bytes: computed; the oldest goes first."""
+    calls = []
+    rep = Repeats(size=2)
+
+    def compute(value):
+        def run():
+            calls.append(value)
+            return {'P': np.full((2, 2), value)}
+        return run
+
+    a, b, c = np.eye(2), 2 * np.eye(2), 3 * np.eye(2)
+    first = rep.get(key_of(a), compute(1.0))
+    assert rep.get(key_of(a.copy()), compute(9.0)) is first and calls == [1.0]
+    with pytest.raises(ValueError):
+        first['P'][0, 0] = 5.0          # handed out again: must not change under anyone
+    rep.get(key_of(b), compute(2.0))
+    rep.get(key_of(c), compute(3.0))    # size 2: a's result goes
+    assert rep.get(key_of(a), compute(4.0))['P'][0, 0] == 4.0
+    assert calls == [1.0, 2.0, 3.0, 4.0] and (rep.hits, rep.misses) == (1, 4)
+    # Another shape or dtype with the same bytes is another key.
+    assert key_of(np.zeros(4)) != key_of(np.zeros((2, 2)))
+    assert key_of(np.zeros(2)) != key_of(np.zeros(2, dtype=np.int64))
+    none = Repeats(0)
+    none.get(key_of(a), compute(5.0))
+    none.get(key_of(a), compute(6.0))
+    assert calls[-2:] == [5.0, 6.0] and none.hits == 0
+
+
+def _filters(s, keep):
+    filters = [SensorFilter(s, i) for i in range(1, s.N + 1)]
+    if not keep:
+        for f in filters:
+            f._repeats_prior, f._repeats_post = Repeats(0), Repeats(0)
+    return filters
+
+
+def _step(filters, ys):
+    pairs = {f.sensor_id: f.begin_step(y) for f, y in zip(filters, ys)}
+    for _ in range(filters[0].L):
+        pairs = {f.sensor_id: f.mix_round({j: pairs[j] for j in f.weights}) for f in filters}
+    return [f.finish(*pairs[f.sensor_id]) for f in filters]
+
+
+def test_a_sensor_filter_that_looks_up_its_covariances_changes_no_bit():
+    """Every sensor's x and P at every step: bit for bit those of a filter keeping nothing."""
+    s = _cv2d()
+    _, meas = simulate(s, STEPS, 11)
+    kept, computed = _filters(s, True), _filters(s, False)
+    for k in range(1, STEPS + 1):
+        ys = [None if (k, i) in MISSING else meas[k - 1][i - 1] for i in range(1, s.N + 1)]
+        a, b = _step(kept, ys), _step(computed, ys)
+        for i, ((xa, Pa), (xb, Pb)) in enumerate(zip(a, b)):
+            assert xa.tobytes() == xb.tobytes() and Pa.tobytes() == Pb.tobytes(), (k, i + 1)
+    hits = [f._repeats_post.hits for f in kept]
+    assert min(hits) > STEPS // 4, f'the converged steps were not looked up: {hits}'
+    # Each sensor computes its steps before convergence (cv2d: 62) and after the events.
+    assert min(f._repeats_post.misses for f in kept) > 30
+    assert all(f._repeats_prior.hits == 0 for f in computed)
+
+
+def test_the_looked_up_correction_is_the_information_form_update():
+    """A converged sensor's looked-up step equals predict + correct computed afresh."""
+    s = _cv2d()
+    _, meas = simulate(s, 120, 4)
+    filters = _filters(s, True)
+    for k in range(1, 120):
+        _step(filters, meas[k - 1])
+    f = filters[2]
+    x_prev, P_prev = f.x.copy(), f.P.copy()
+    before = f._repeats_post.hits
+    pairs = {g.sensor_id: g.begin_step(y) for g, y in zip(filters, meas[119])}
+    for _ in range(f.L):
+        pairs = {g.sensor_id: g.mix_round({j: pairs[j] for j in g.weights}) for g in filters}
+    U, V = pairs[f.sensor_id][0], pairs[f.sensor_id][1]
+    x, P = f.finish(*pairs[f.sensor_id])
+    assert f._repeats_post.hits == before + 1       # this step was a look-up
+    x_ref, P_ref = correct(*predict(s.F, s.Q_nominal, x_prev, P_prev), U, V)
+    assert x.tobytes() == x_ref.tobytes() and P.tobytes() == P_ref.tobytes()
+
+
+def _estimate(s, k, i, x, P, y=True):
+    m = s.sensors[i - 1].m
+    used = (np.zeros(m), 0.0, np.zeros(m), np.eye(m)) if y else (None,) * 4
+    return codec.Estimate(k, i, 0.0, np.array(x), np.array(P),
+                          dict.fromkeys(codec.COUNTER_NAMES, 0), phi_terms(s).WL[i - 1],
+                          (0, 0), 0, np.zeros(s.N), *used)
+
+
+def _monitor(s, keep):
+    core = MonitorCore(s, STEPS, record=True, wall=lambda: 0.0)
+    if not keep:
+        core._repeats, core._order = Repeats(0), Repeats(0)
+    core.start(0.0)
+    return core
+
+
+def test_a_monitor_that_looks_up_its_indices_changes_no_bit():
+    """Every index and record row as with nothing kept; the normal steps as index_recursion."""
+    s = _cv2d()
+    truth, meas = simulate(s, STEPS, 8)
+    filters = _filters(s, True)
+    kept, computed = _monitor(s, True), _monitor(s, False)
+    out = {True: [], False: []}
+    for k in range(1, STEPS + 1):
+        ys = [None if (k, i) in MISSING else meas[k - 1][i - 1] for i in range(1, s.N + 1)]
+        posts = _step(filters, ys)
+        for core, key in ((kept, True), (computed, False)):
+            out[key] += core.add_truth(codec.Truth(k, truth[k], tuple(meas[k - 1])), 0.0)
+            for i, (x, P) in enumerate(posts, start=1):
+                out[key] += core.add_estimate(_estimate(s, k, i, x, P, y=ys[i - 1] is not None),
+                                              0.0)
+    assert [r.k for r in out[True]] == list(range(1, STEPS + 1))
+    for a, b in zip(out[True], out[False]):
+        for name in ('sigma', 'sigma_f', 'sigma_t'):
+            assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), (a.k, name)
+        assert json.dumps(a.row, sort_keys=True) == json.dumps(b.row, sort_keys=True), a.k
+    assert kept._repeats.hits > 20 and kept._order.hits > 20
+    ref = index_recursion(s, 99)        # the steps before the first missed measurement
+    for r in out[True][:99]:
+        np.testing.assert_allclose(r.sigma_t, ref.sigma_t[r.k - 1], rtol=1e-12, atol=0)
+        np.testing.assert_allclose(r.sigma_f, ref.sigma_f[r.k - 1], rtol=1e-12, atol=0)
+    # The missed measurement changed the indices, and they were computed, not looked up.
+    assert out[True][99].sigma_f.tobytes() != out[True][98].sigma_f.tobytes()
+
+
+def test_a_watch_gives_a_repeated_covariance_the_verdict_it_gave_before():
+    """Healthy and unhealthy P, asked twice: the same verdict as a fresh watch gives."""
+    bad = np.array([[1.0, 2.0], [2.0, 1.0]])           # symmetric, not positive definite
+    for P in (np.eye(2), bad, np.full((2, 2), np.nan)):
+        w = CovarianceWatch(2.0)
+        first = w.check(P)
+        assert w.check(P.copy()) == first == CovarianceWatch(2.0).check(P)
+    assert CovarianceWatch(2.0).check(bad)[0] != 0
