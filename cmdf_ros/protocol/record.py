@@ -2,12 +2,18 @@
 The JSON Lines record of a network run: its one writer and its one reader.
 
 One line per step, in step order, flushed as each step completes (docs/NETWORK.md has every
-key). The monitor writes it through `RecordWriter`; cmdf-launch follows it while the run goes
-(`RecordTail`) and reads it at the end (`read_record`), as do the tests and benchmarks.
+key). The monitor writes it through `RecordWriter` with orjson; cmdf-launch follows it while
+the run goes (`RecordTail`) and reads it at the end (`read_record`), as do the tests and
+benchmarks, with Python's json: another implementation reads what the writer wrote.
 """
 
 import json
 import math
+
+import orjson
+
+_DUMPS_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
+"""numpy scalars (and arrays) as numbers; NaN and infinities become null either way."""
 
 
 def plain(value):
@@ -29,16 +35,22 @@ def plain(value):
 
 
 class RecordWriter:
-    """Write the record, one flushed line per step."""
+    """
+    Write the record, one flushed line per step.
+
+    orjson, not json: a step's row of case5 (5 KB) takes 5 us instead of 80-130 us, a tenth of
+    the monitor's step. Its floats are the shortest that read back to the same double, as
+    json's are, so json.loads gives the same numbers bit for bit (tested).
+    """
 
     def __init__(self, path):
         """Open `path` for writing (OSError when it cannot be written)."""
         self.path = path
-        self._file = open(path, 'w', encoding='utf-8')
+        self._file = open(path, 'wb')
 
     def write(self, row):
         """Append one step's row (a dict of plain data) and flush it."""
-        self._file.write(json.dumps(row) + '\n')
+        self._file.write(orjson.dumps(row, option=_DUMPS_OPTIONS) + b'\n')
         self._file.flush()
 
     def close(self):
