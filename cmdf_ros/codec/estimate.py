@@ -46,6 +46,8 @@ class Estimate(NamedTuple):
 def _went_without(missed):
     if missed is None:
         return []
+    if type(missed) is np.ndarray and not missed.any():
+        return []           # the usual case: one C call, not N plain floats
     # Plain floats: several times faster than np.flatnonzero at these sizes, the same ids.
     values = (missed.tolist() if type(missed) is np.ndarray and missed.ndim == 1
               else np.ravel(missed).tolist())

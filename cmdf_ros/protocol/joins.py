@@ -193,6 +193,11 @@ class StepAssembler:
     def _settled(self, k, ests, now, grace):
         if self._left_out is None or not self.has_truth(k) or not ests or now is None:
             return False
+        if not self._without:
+            # Nobody went without anyone (normal operation): the missing sensors (some are,
+            # the step is not complete) are unexplained. Asked at every estimate that comes,
+            # so not the O(N) set of them each time (O(N^2) a step at N = 100).
+            return self._evidence.held(k, False, now, grace)
         missing = {i for i in self._expected(k) if i not in ests}
         unexplained = missing - self._without.get(k, set())
         if unexplained:
