@@ -8,7 +8,6 @@ with nothing kept (``Repeats(0)``, every step computed). Both must agree bit for
 the look-ups must have been used.
 """
 
-import json
 import os
 
 from cmdf_ros import codec
@@ -22,6 +21,7 @@ from cmdf_ros.core.repeat import Repeats
 from cmdf_ros.core.scenario import load_scenario
 from cmdf_ros.core.simulate import simulate
 from cmdf_ros.protocol.health import CovarianceWatch
+from cmdf_ros.protocol import record
 from cmdf_ros.protocol.monitoring import MonitorCore
 import numpy as np
 import pytest
@@ -152,7 +152,7 @@ def test_a_monitor_that_looks_up_its_indices_changes_no_bit():
     for a, b in zip(out[True], out[False]):
         for name in ('sigma', 'sigma_f', 'sigma_t'):
             assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), (a.k, name)
-        assert json.dumps(a.row, sort_keys=True) == json.dumps(b.row, sort_keys=True), a.k
+        assert record.dumps(a.row) == record.dumps(b.row), a.k
     assert kept._repeats.hits > 20 and kept._order.hits > 20
     ref = index_recursion(s, 99)        # the steps before the first missed measurement
     for r in out[True][:99]:

@@ -153,7 +153,7 @@ def _row(s, ids):
     return {'k': s['k'], 'stamp': s['stamp'],
             'truth': None if truth is None else truth.x.tolist(),
             'measurements': {str(i): ys[i].tolist() for i in ids if i in ys},
-            'estimates': {str(i): estimate_row(e) for i, e in sorted(s['est'].items())},
+            'estimates': {str(i): plain(estimate_row(e)) for i, e in sorted(s['est'].items())},
             'indices': {str(i): {key: matrix(i, key) for key in ('sigma', 'sigma_f', 'sigma_t')}
                         for i in ids if i in ind},
             'stats': {str(i): {key: plain(float(v)) for key, v in ind[i].stats.items()}

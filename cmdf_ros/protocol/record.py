@@ -13,7 +13,15 @@ import math
 import orjson
 
 _DUMPS_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
-"""numpy scalars (and arrays) as numbers; NaN and infinities become null either way."""
+"""numpy arrays as (nested) lists and numpy scalars as numbers; NaN and infinities null."""
+
+
+def _default(value):
+    # orjson hands over what it does not serialize natively: numpy arrays that are not
+    # C-contiguous (e.g. a transposed view).
+    if hasattr(value, 'tolist'):        # not importing numpy: cmdf-analyze imports this
+        return value.tolist()
+    raise TypeError(f'record: {type(value).__name__} is not JSON serializable')
 
 
 def plain(value):
@@ -34,6 +42,11 @@ def plain(value):
     return value
 
 
+def dumps(row):
+    """Return a row (plain data and numpy arrays) as the bytes of one JSON line, no newline."""
+    return orjson.dumps(row, default=_default, option=_DUMPS_OPTIONS)
+
+
 class RecordWriter:
     """
     Write the record, one flushed line per step.
@@ -49,8 +62,8 @@ class RecordWriter:
         self._file = open(path, 'wb')
 
     def write(self, row):
-        """Append one step's row (a dict of plain data) and flush it."""
-        self._file.write(orjson.dumps(row, option=_DUMPS_OPTIONS) + b'\n')
+        """Append one step's row (a dict of plain data and numpy arrays) and flush it."""
+        self._file.write(dumps(row) + b'\n')
         self._file.flush()
 
     def close(self):
@@ -61,43 +74,50 @@ class RecordWriter:
 
 
 def estimate_row(est):
-    """Return a decoded estimate (codec.Estimate) as its record entry."""
-    def listed(value):
-        return None if value is None else value.tolist()
+    """
+    Return a decoded estimate (codec.Estimate) as its record entry.
 
-    return {'x': est.x.tolist(), 'sigma_f': est.sigma_f.tolist(), 'stamp': est.stamp,
-            'counters': est.counters, 'coefficients': est.coefficients.tolist(),
-            'rejoin': list(est.rejoin), 'health': est.health, 'missed': est.missed.tolist(),
-            'y': listed(est.y), 'y_stamp': est.y_stamp, 'innovation': listed(est.innovation),
-            'innovation_cov': listed(est.innovation_cov)}
+    Its arrays stay numpy arrays (views of the decoded message, which nothing changes):
+    RecordWriter writes them as lists, without N lists of Python floats a step (at N = 100
+    the coefficients and missed counts alone are 20 000 values).
+    """
+    return {'x': est.x, 'sigma_f': est.sigma_f, 'stamp': est.stamp,
+            'counters': est.counters, 'coefficients': est.coefficients,
+            'rejoin': list(est.rejoin), 'health': est.health, 'missed': est.missed,
+            'y': est.y, 'y_stamp': est.y_stamp, 'innovation': est.innovation,
+            'innovation_cov': est.innovation_cov}
 
 
 def step_row(k, stamp, truth, estimates, indices, stats, health=None, late=None):
     """
-    Return the record line of step k.
+    Return the record line of step k (its matrices as numpy arrays, see estimate_row).
 
     `truth` a codec.Truth or None; `estimates` {id: codec.Estimate} of the sensors that
-    reported; `indices` {'sigma', 'sigma_f', 'sigma_t': (N, n, n) or None when unknown};
+    reported; `indices` {'sigma', 'sigma_f', 'sigma_t': (N, n, n) or None when unknown},
+    arrays that are not changed afterwards (the monitor's state is replaced, never written);
     `stats` {name: (N,)};
     `health` {id: text} of the sensors with a numerical problem; `late` {id: {step:
     codec.Estimate}} of the estimates that came after their steps were handed out.
     """
     ids = range(1, len(next(iter(stats.values()))) + 1)
+    # One list per statistic, not one conversion per sensor and statistic.
+    columns = {name: [float(v) if math.isfinite(v) else None for v in values.tolist()]
+               for name, values in stats.items()}
     row = {'k': k, 'stamp': stamp,
-           'truth': None if truth is None else truth.x.tolist(),
+           'truth': None if truth is None else truth.x,
            'measurements': {} if truth is None else
-           {str(i): y.tolist() for i, y in zip(ids, truth.ys)},
+           {str(i): y for i, y in zip(ids, truth.ys)},
            'estimates': {str(i): estimate_row(est) for i, est in sorted(estimates.items())},
-           'indices': {str(i): {key: None if mats is None else mats[i - 1].tolist()
+           'indices': {str(i): {key: None if mats is None else mats[i - 1]
                                 for key, mats in indices.items()} for i in ids},
-           'stats': {str(i): {name: plain(float(v[i - 1])) for name, v in stats.items()}
+           'stats': {str(i): {name: column[i - 1] for name, column in columns.items()}
                      for i in ids}}
     if health:
         row['health'] = {str(i): text for i, text in sorted(health.items())}
     for i, got in sorted((late or {}).items()):
         row.setdefault('late_estimates', {})[str(i)] = [
-            {'k': t, 'x': e.x.tolist(), 'sigma_f': e.sigma_f.tolist(),
-             'coefficients': e.coefficients.tolist(), 'rejoin': list(e.rejoin)}
+            {'k': t, 'x': e.x, 'sigma_f': e.sigma_f,
+             'coefficients': e.coefficients, 'rejoin': list(e.rejoin)}
             for t, e in sorted(got.items())]
     return row
 
