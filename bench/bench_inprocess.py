@@ -2,9 +2,10 @@
 """
 The Python of a network's step without DDS: the sensors' and the monitor's, in one process.
 
-    python bench/bench_inprocess.py [--steps 2000] [--no-check] [--profile]
+    python bench/bench_inprocess.py [--steps 2000] [--ring N] [--no-check] [--profile]
 
-case5's network (N = 5, L = 5; F = 0.9 so that any number of steps stays finite) run in this
+case5's network (N = 5, L = 5; F = 0.9 so that any number of steps stays finite), or with
+``--ring N`` bench_scale's N-sensor ring (test_scale's generator, L = 2), run in this
 process with the classes the nodes use, called as the nodes call them: per sensor and step
 the measurement verified and decoded, the rounds encoded, signed, verified and decoded
 (codec, codec.auth), the driver and filter (protocol.consensus, core.cmdf), the covariance
@@ -28,6 +29,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(os.path.dirname(HERE), 'test'))
 
 import numpy as np  # noqa: E402
 
@@ -46,6 +48,7 @@ from cmdf_ros.protocol.deadline import AutoDeadline  # noqa: E402
 from cmdf_ros.protocol.health import covariance_watch  # noqa: E402
 from cmdf_ros.protocol.monitoring import MonitorCore  # noqa: E402
 from cmdf_ros.protocol.record import RecordWriter  # noqa: E402
+from test_scale import scale_scenario  # noqa: E402
 
 
 def verified(signer, topic, raw):
@@ -151,11 +154,17 @@ def main():
     """Run the benchmark; print microseconds per sensor step and per monitor step."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument('--steps', type=int, default=2000)
+    ap.add_argument('--ring', type=int, default=0, metavar='N',
+                    help="bench_scale's N-sensor ring at L = 2 instead of case5")
     ap.add_argument('--no-check', action='store_true', help='the monitor without datacheck')
     ap.add_argument('--profile', action='store_true', help='cProfile the second half')
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        s = load_scenario(stable_case5(os.path.join(tmp, 'case5_stable.yaml'))).with_L(5)
+        if a.ring:
+            s = load_scenario(scale_scenario(os.path.join(tmp, 'ring.yaml'), a.ring, 2,
+                                             a.steps))
+        else:
+            s = load_scenario(stable_case5(os.path.join(tmp, 'case5_stable.yaml'))).with_L(5)
     net = Network(s, a.steps, not a.no_check)
     warm = min(100, a.steps // 4)
     half = a.steps // 2
