@@ -59,7 +59,7 @@ def injector(path, timeout):
 
 def forged_per_s(record):
     """Return the forged messages the sensors counted per second of the run."""
-    with open(record) as f:
+    with open(record, encoding='utf-8') as f:
         records = [json.loads(line) for line in f if line.strip()]
     last, first = records[-1]['estimates'], records[0]['estimates']
     seconds = max(e['stamp'] for e in last.values()) - min(e['stamp'] for e in first.values())

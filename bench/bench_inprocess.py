@@ -29,7 +29,6 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
-sys.path.insert(0, os.path.join(os.path.dirname(HERE), 'test'))
 
 import numpy as np  # noqa: E402
 
@@ -48,7 +47,6 @@ from cmdf_ros.protocol.deadline import AutoDeadline  # noqa: E402
 from cmdf_ros.protocol.health import covariance_watch  # noqa: E402
 from cmdf_ros.protocol.monitoring import MonitorCore  # noqa: E402
 from cmdf_ros.protocol.record import RecordWriter  # noqa: E402
-from test_scale import scale_scenario  # noqa: E402
 
 
 def verified(signer, topic, raw):
@@ -161,6 +159,9 @@ def main():
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         if a.ring:
+            sys.path.insert(0, os.path.join(os.path.dirname(HERE), 'test'))
+            from test_scale import scale_scenario
+
             s = load_scenario(scale_scenario(os.path.join(tmp, 'ring.yaml'), a.ring, 2,
                                              a.steps))
         else:

@@ -152,7 +152,7 @@ def run_network(path, steps, mode, timeout, log_dir, auth=True, checkout=None, e
             lock.close()
     if proc.returncode != 0:
         raise RuntimeError(f'cmdf-launch failed ({proc.returncode}):\n{stderr}')
-    with open(record) as f:
+    with open(record, encoding='utf-8') as f:
         records = [json.loads(line) for line in f if line.strip()]
     ids = sorted(records[0]['estimates'], key=int)
     rates = []

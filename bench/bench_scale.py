@@ -113,7 +113,7 @@ def run_one(N, K, L, steps, tmp, timeout, checkout=None, extra=()):
     if proc.returncode != 0:
         raise RuntimeError(f'N={N}: cmdf-launch failed ({proc.returncode}):\n{err[-2000:]}')
     result = json.loads(out)
-    with open(record) as f:
+    with open(record, encoding='utf-8') as f:
         first_row = json.loads(f.readline())
     first = max(e['stamp'] for e in first_row['estimates'].values()) - began_wall
     return {'N': N, 'per_process': K, 'processes': procs, 'L': L, 'steps': steps,

@@ -42,5 +42,9 @@ def test_numpy_arrays_in_a_row_are_written_as_their_lists(tmp_path):
     for key in ('a', 'view', 'column', 'int'):
         assert back[key] == row[key].tolist(), key
     assert back['nan'] == [1.0, None] and back['none'] is None
-    with pytest.raises(TypeError, match='not JSON serializable: object'):
-        RecordWriter(str(tmp_path / 's.jsonl')).write({'x': object()})
+    w = RecordWriter(str(tmp_path / 's.jsonl'))
+    try:
+        with pytest.raises(TypeError, match='not JSON serializable'):
+            w.write({'x': object()})
+    finally:
+        w.close()

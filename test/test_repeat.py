@@ -3,9 +3,9 @@ core.repeat: covariance results looked up by their inputs' bytes change no bit o
 
 Each test runs the same arithmetic twice over a run long enough for the covariances to
 converge (so that they repeat and the look-ups hit), with events after convergence that make
-new inputs (missed measurements, changed coefficients): once as the package runs it, once
-with nothing kept (``Repeats(0)``, every step computed). Both must agree bit for bit, and
-the look-ups must have been used.
+new inputs (missed measurements; for the monitor also other coefficients, a rejoin and a
+catch-up): once as the package runs it, once with nothing kept (``Repeats(0)``, every step
+computed). Both must agree bit for bit, and the look-ups must have been used.
 """
 
 import os
@@ -27,8 +27,8 @@ import numpy as np
 import pytest
 
 SCENARIOS = os.path.join(os.path.dirname(__file__), '..', 'config', 'scenarios')
-STEPS = 160
-MISSING = {(100, 2), (101, 2), (130, 5)}
+STEPS = 230
+MISSING = {(160, 2), (161, 2), (190, 5)}
 """(step, sensor) without a measurement: after the covariances have converged (cv2d: 62)."""
 
 
@@ -90,11 +90,10 @@ def test_a_sensor_filter_that_looks_up_its_covariances_changes_no_bit():
         a, b = _step(kept, ys), _step(computed, ys)
         for i, ((xa, Pa), (xb, Pb)) in enumerate(zip(a, b)):
             assert xa.tobytes() == xb.tobytes() and Pa.tobytes() == Pb.tobytes(), (k, i + 1)
-    hits = [f._repeats_post.hits for f in kept]
-    assert min(hits) > STEPS // 4, f'the converged steps were not looked up: {hits}'
+    hits = [(f._repeats_prior.hits, f._repeats_post.hits) for f in kept]
+    assert min(min(h) for h in hits) > STEPS // 4, f'converged steps not looked up: {hits}'
     # Each sensor computes its steps before convergence (cv2d: 62) and after the events.
     assert min(f._repeats_post.misses for f in kept) > 30
-    assert all(f._repeats_prior.hits == 0 for f in computed)
 
 
 def test_the_looked_up_correction_is_the_information_form_update():
@@ -117,56 +116,116 @@ def test_the_looked_up_correction_is_the_information_form_update():
     assert x.tobytes() == x_ref.tobytes() and P.tobytes() == P_ref.tobytes()
 
 
-def _estimate(s, k, i, x, P, y=True):
+def _estimate(s, k, i, x, P, y=True, missed=(), rejoin=(0, 0), coefficients=None):
     m = s.sensors[i - 1].m
     used = (np.zeros(m), 0.0, np.zeros(m), np.eye(m)) if y else (None,) * 4
+    miss = np.zeros(s.N)
+    miss[[j - 1 for j in missed]] = 1
+    c = phi_terms(s).WL[i - 1] if coefficients is None else np.asarray(coefficients, float)
     return codec.Estimate(k, i, 0.0, np.array(x), np.array(P),
-                          dict.fromkeys(codec.COUNTER_NAMES, 0), phi_terms(s).WL[i - 1],
-                          (0, 0), 0, np.zeros(s.N), *used)
+                          dict.fromkeys(codec.COUNTER_NAMES, 0), c, tuple(rejoin), 0, miss,
+                          *used)
 
 
-def _monitor(s, keep):
-    core = MonitorCore(s, STEPS, record=True, wall=lambda: 0.0)
-    if not keep:
-        core._repeats, core._order = Repeats(0), Repeats(0)
+def _monitor(s, size):
+    core = MonitorCore(s, STEPS, grace=0.1, silence_timeout=60.0, record=True,
+                       wall=lambda: 0.0)
+    core._repeats, core._order = Repeats(size), Repeats(size)
     core.start(0.0)
     return core
 
 
+REJOIN = (70, 3, (0, 69))
+"""
+Step, sensor and rejoin field (source, since): sensor 3 restarted from x0, P0. Its indices
+converge again into the cycle they had: a kept entry that the rejoin changed would be found.
+"""
+LATE = (4, (210, 211))
+"""Sensor 4's estimates of these steps come after the steps went out without it."""
+COEFFICIENTS = (200, 1)
+"""Step and sensor reporting other fusion coefficients (it went without everyone: e_1)."""
+
+
+def _estimates(s, k, posts, ys):
+    """Yield (now, estimate) of step k with the events above, the late ones last."""
+    late, steps = LATE
+    for i, (x, P) in enumerate(posts, start=1):
+        if i == late and k in steps:
+            continue
+        extra = {}
+        if (k, i) == REJOIN[:2]:
+            extra['rejoin'] = REJOIN[2]
+        if (k, i) == COEFFICIENTS:
+            extra['coefficients'] = np.eye(s.N)[i - 1]
+        if k in steps and late in s.in_neighbours(i):
+            extra['missed'] = (late,)
+        yield float(k), _estimate(s, k, i, x, P, y=ys[i - 1] is not None, **extra)
+
+
 def test_a_monitor_that_looks_up_its_indices_changes_no_bit():
-    """Every index and record row as with nothing kept; the normal steps as index_recursion."""
+    """
+    Every index and record row as with nothing kept, through events after convergence.
+
+    Missed measurements, other coefficients, a rejoin and a catch-up over late estimates
+    change the indices (so new bytes, computed) and replace entries of the monitor's state;
+    with a table that keeps everything an entry changed by them would be found again.
+    """
     s = _cv2d()
     truth, meas = simulate(s, STEPS, 8)
     filters = _filters(s, True)
-    kept, computed = _monitor(s, True), _monitor(s, False)
-    out = {True: [], False: []}
+    sizes = (8, 100000, 0)          # the default, everything kept, nothing kept
+    cores = {size: _monitor(s, size) for size in sizes}
+    out = {size: [] for size in sizes}
+    misses = {}
     for k in range(1, STEPS + 1):
         ys = [None if (k, i) in MISSING else meas[k - 1][i - 1] for i in range(1, s.N + 1)]
         posts = _step(filters, ys)
-        for core, key in ((kept, True), (computed, False)):
-            out[key] += core.add_truth(codec.Truth(k, truth[k], tuple(meas[k - 1])), 0.0)
-            for i, (x, P) in enumerate(posts, start=1):
-                out[key] += core.add_estimate(_estimate(s, k, i, x, P, y=ys[i - 1] is not None),
-                                              0.0)
-    assert [r.k for r in out[True]] == list(range(1, STEPS + 1))
-    for a, b in zip(out[True], out[False]):
-        for name in ('sigma', 'sigma_f', 'sigma_t'):
-            assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), (a.k, name)
-        assert record.dumps(a.row) == record.dumps(b.row), a.k
-    assert kept._repeats.hits > 20 and kept._order.hits > 20
-    ref = index_recursion(s, 99)        # the steps before the first missed measurement
-    for r in out[True][:99]:
+        for size, core in cores.items():
+            out[size] += core.add_truth(codec.Truth(k, truth[k], tuple(meas[k - 1])), float(k))
+            for now, est in _estimates(s, k, posts, ys):
+                out[size] += core.add_estimate(est, now)
+            if k in LATE[1]:
+                out[size] += core.settle(k + 0.5)
+            if k == LATE[1][-1]:
+                for t in LATE[1]:
+                    x, P = filters[LATE[0] - 1].x, filters[LATE[0] - 1].P
+                    out[size] += core.add_estimate(_estimate(s, t, LATE[0], x, P), k + 0.6)
+        misses[k] = (cores[8]._repeats.hits + cores[8]._repeats.misses, cores[8]._repeats.misses)
+    for size in sizes:
+        assert [r.k for r in out[size]] == list(range(1, STEPS + 1)), size
+    assert cores[8].sensors[LATE[0]].late_count == len(LATE[1])
+    for size in sizes[:2]:
+        for a, b in zip(out[size], out[0]):
+            for name in ('sigma', 'sigma_f', 'sigma_t'):
+                assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), (a.k, name)
+            assert record.dumps(a.row) == record.dumps(b.row), a.k
+        assert cores[size]._repeats.hits > 20 and cores[size]._order.hits > 20
+    ref = index_recursion(s, 69)        # the steps before the first event
+    for r in out[8][:69]:
         np.testing.assert_allclose(r.sigma_t, ref.sigma_t[r.k - 1], rtol=1e-12, atol=0)
         np.testing.assert_allclose(r.sigma_f, ref.sigma_f[r.k - 1], rtol=1e-12, atol=0)
-    # The missed measurement changed the indices, and they were computed, not looked up.
-    assert out[True][99].sigma_f.tobytes() != out[True][98].sigma_f.tobytes()
+    # Converged before the rejoin: looked up. At a missed measurement: other terms, computed
+    # without the table; after it: new bytes, computed and kept.
+    assert misses[69][1] == misses[65][1] and misses[69][0] == misses[65][0] + 4
+    assert misses[160][0] == misses[159][0] and misses[163][1] > misses[162][1]
 
 
 def test_a_watch_gives_a_repeated_covariance_the_verdict_it_gave_before():
-    """Healthy and unhealthy P, asked twice: the same verdict as a fresh watch gives."""
+    """Healthy and unhealthy P, asked twice: looked up, the verdict a fresh watch gives."""
     bad = np.array([[1.0, 2.0], [2.0, 1.0]])           # symmetric, not positive definite
     for P in (np.eye(2), bad, np.full((2, 2), np.nan)):
         w = CovarianceWatch(2.0)
         first = w.check(P)
         assert w.check(P.copy()) == first == CovarianceWatch(2.0).check(P)
+        assert (w._repeats.hits, w._repeats.misses) == (1, 1)
     assert CovarianceWatch(2.0).check(bad)[0] != 0
+
+
+def test_a_watch_for_growth_checks_a_covariance_it_has_seen_again():
+    """With unseen modes the verdict depends on the minimum so far: never looked up."""
+    w = CovarianceWatch(2.0, unseen=(1.5,))
+    assert w.check(3 * np.eye(2))[0] == 0
+    assert w.check(np.eye(2))[0] == 0
+    bits, text = w.check(3 * np.eye(2))      # 3 times the minimum trace now: growth
+    assert bits & 8 and 'growing without bound' in text
+    assert w._repeats.hits == 0

@@ -266,7 +266,7 @@ class MonitorCore(SensorReports):
         new = {key: res[key].copy() if frozen else res[key] for key in self.keys}
         for key in self.keys if frozen else ():
             new[key][frozen] = old[key][frozen]
-        checked = check_all(self.watches, new['sigma_f'], skip=frozen)
+        checked = tuple(check_all(self.watches, new['sigma_f'], skip=frozen))
         finite = np.logical_and.reduce([np.isfinite(new[key]).all(axis=(1, 2))
                                         for key in self.keys])
         return new, checked, finite
@@ -284,8 +284,10 @@ class MonitorCore(SensorReports):
                 lambda: self._covariances(terms, old, frozen))
         else:
             new, checked, finite = self._covariances(terms, old, frozen)
-        if not finite.all():
-            new = {key: new[key].copy() for key in self.keys}      # kept arrays are read-only
+        # A new dict each step: the state's entries are replaced later (a rejoin, a catch-up),
+        # and the kept dict must not change with them. Kept arrays are read-only: copied to
+        # be changed.
+        new = dict(new) if finite.all() else {key: new[key].copy() for key in self.keys}
         for a in (a for a in range(self.N) if a + 1 in ests):
             s, (_, text), est = self.sensors[a + 1], checked[a], ests[a + 1]
             if est.health:

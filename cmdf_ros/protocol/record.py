@@ -17,8 +17,10 @@ _DUMPS_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
 
 
 def _default(value):
-    # orjson hands over what it does not serialize natively: numpy arrays that are not
-    # C-contiguous (e.g. a transposed view).
+    # orjson hands over numpy arrays that are not C-contiguous (e.g. a transposed view).
+    # It refuses by itself, without asking this, what Python's json would have coerced: a
+    # namedtuple, a dict key that is not a string, a non-native byte order; no row has any
+    # (a new field that might: through `plain`).
     if hasattr(value, 'tolist'):        # not importing numpy: cmdf-analyze imports this
         return value.tolist()
     raise TypeError(f'record: {type(value).__name__} is not JSON serializable')
@@ -77,7 +79,7 @@ def estimate_row(est):
     """
     Return a decoded estimate (codec.Estimate) as its record entry.
 
-    Its arrays stay numpy arrays (views of the decoded message, which nothing changes):
+    Its arrays stay numpy arrays (the decoded estimate's own, which nothing changes):
     RecordWriter writes them as lists, without N lists of Python floats a step (at N = 100
     the coefficients and missed counts alone are 20 000 values).
     """
