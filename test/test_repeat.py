@@ -18,6 +18,8 @@ from cmdf_ros.core.indices import index_recursion
 from cmdf_ros.core.indices import phi_terms
 from cmdf_ros.core.repeat import key_of
 from cmdf_ros.core.repeat import Repeats
+from cmdf_ros.core.repeat import STACKED_SIZE
+from cmdf_ros.core.repeat import StackedRepeats
 from cmdf_ros.core.scenario import load_scenario
 from cmdf_ros.core.simulate import simulate
 from cmdf_ros.protocol.health import CovarianceWatch
@@ -63,6 +65,36 @@ def test_repeats_hands_back_the_kept_result_of_the_same_bytes_read_only():
     none.get(key_of(a), compute(5.0))
     none.get(key_of(a), compute(6.0))
     assert calls[-2:] == [5.0, 6.0] and none.hits == 0
+
+
+def test_stacked_repeats_assemble_the_items_kept_one_by_one():
+    """A stack is looked up when every item's inputs were seen, in any other stack."""
+    calls = []
+
+    def compute(X):
+        def run():
+            calls.append(X.copy())
+            return 2 * X, [f'item {v}' for v in X[:, 0]]
+        return run
+
+    rep = StackedRepeats(3, size=4)
+    a = np.array([[1.0], [2.0], [3.0]])
+    b = np.array([[1.0], [5.0], [3.0]])
+    c = np.array([[4.0], [2.0], [6.0]])       # item 0 of c only was never at place 0
+    for X in (a, b):
+        doubled, texts = rep.get((X,), compute(X))
+        assert doubled.tolist() == (2 * X).tolist() and texts == [f'item {v}' for v in X[:, 0]]
+    mixed = np.array([[1.0], [2.0], [3.0]])
+    doubled, texts = rep.get((mixed,), compute(mixed))
+    assert len(calls) == 2 and texts == ('item 1.0', 'item 2.0', 'item 3.0')
+    assert doubled.tolist() == [[2.0], [4.0], [6.0]] and not doubled.flags.writeable
+    swapped = np.array([[1.0], [2.0], [3.0]])[[0, 1, 2]]
+    rep.get((swapped,), compute(swapped))
+    rep.get((c,), compute(c))                 # 4.0 at place 0 and 6.0 at place 2 are new
+    assert len(calls) == 3 and (rep.hits, rep.misses) == (2, 3)
+    # Place matters: the values of b's item 1 at place 0 are not kept there.
+    rep.get((np.array([[5.0], [2.0], [3.0]]),), compute(a))
+    assert len(calls) == 4
 
 
 def _filters(s, keep):
@@ -130,7 +162,7 @@ def _estimate(s, k, i, x, P, y=True, missed=(), rejoin=(0, 0), coefficients=None
 def _monitor(s, size):
     core = MonitorCore(s, STEPS, grace=0.1, silence_timeout=60.0, record=True,
                        wall=lambda: 0.0)
-    core._repeats, core._order = Repeats(size), Repeats(size)
+    core._repeats, core._order = StackedRepeats(s.N, size), StackedRepeats(s.N, size)
     core.start(0.0)
     return core
 
@@ -173,7 +205,7 @@ def test_a_monitor_that_looks_up_its_indices_changes_no_bit():
     s = _cv2d()
     truth, meas = simulate(s, STEPS, 8)
     filters = _filters(s, True)
-    sizes = (8, 100000, 0)          # the default, everything kept, nothing kept
+    sizes = (STACKED_SIZE, 100000, 0)      # the default, everything kept, nothing kept
     cores = {size: _monitor(s, size) for size in sizes}
     out = {size: [] for size in sizes}
     misses = {}
@@ -190,10 +222,11 @@ def test_a_monitor_that_looks_up_its_indices_changes_no_bit():
                 for t in LATE[1]:
                     x, P = filters[LATE[0] - 1].x, filters[LATE[0] - 1].P
                     out[size] += core.add_estimate(_estimate(s, t, LATE[0], x, P), k + 0.6)
-        misses[k] = (cores[8]._repeats.hits + cores[8]._repeats.misses, cores[8]._repeats.misses)
+        misses[k] = (cores[STACKED_SIZE]._repeats.hits + cores[STACKED_SIZE]._repeats.misses,
+                     cores[STACKED_SIZE]._repeats.misses)
     for size in sizes:
         assert [r.k for r in out[size]] == list(range(1, STEPS + 1)), size
-    assert cores[8].sensors[LATE[0]].late_count == len(LATE[1])
+    assert cores[STACKED_SIZE].sensors[LATE[0]].late_count == len(LATE[1])
     for size in sizes[:2]:
         for a, b in zip(out[size], out[0]):
             for name in ('sigma', 'sigma_f', 'sigma_t'):
@@ -201,7 +234,7 @@ def test_a_monitor_that_looks_up_its_indices_changes_no_bit():
             assert record.dumps(a.row) == record.dumps(b.row), a.k
         assert cores[size]._repeats.hits > 20 and cores[size]._order.hits > 20
     ref = index_recursion(s, 69)        # the steps before the first event
-    for r in out[8][:69]:
+    for r in out[STACKED_SIZE][:69]:
         np.testing.assert_allclose(r.sigma_t, ref.sigma_t[r.k - 1], rtol=1e-12, atol=0)
         np.testing.assert_allclose(r.sigma_f, ref.sigma_f[r.k - 1], rtol=1e-12, atol=0)
     # Converged before the rejoin: looked up. At a missed measurement: other terms, computed

@@ -14,7 +14,13 @@ coefficient, a missed measurement, a rejoin) is new bytes and is computed as bef
 import numpy as np
 
 SIZE = 8
-"""Inputs kept: above the longest cycle seen (6), small enough to look up in no time."""
+"""Inputs kept: above the longest cycle seen of one covariance (6), looked up in no time."""
+
+STACKED_SIZE = 32
+"""
+Inputs kept per item of a stack: one sensor's three indices together have longer cycles
+(bench_scale's ring of 100: 1 to 30 steps); a cycle longer than this is never found.
+"""
 
 
 def key_of(*arrays):
@@ -59,14 +65,76 @@ class Repeats:
             self.hits += 1
             return out
         self.misses += 1
-        out = frozen(compute())
+        return self.put(key, frozen(compute()))
+
+    def peek(self, key):
+        """Return the result kept for `key`, or None (counts nothing)."""
+        return self._kept.get(key)
+
+    def put(self, key, value):
+        """Keep `value` (not None) for `key`, the oldest input going first; return it."""
         if self.size <= 0:
-            return out
+            return value
         if len(self._kept) >= self.size:
             del self._kept[next(iter(self._kept))]
-        self._kept[key] = out
-        return out
+        self._kept[key] = value
+        return value
 
     def clear(self):
         """Forget every kept result (e.g. after a reset that changes what the key omits)."""
         self._kept.clear()
+
+
+class StackedRepeats:
+    """
+    `Repeats` item by item of a stacked computation whose items are independent.
+
+    The monitor advances every sensor's indices in one call on (N, n, n) stacks, but each
+    sensor's recursion is its own. The stack repeats only when every sensor is back in the
+    same phase of its cycle, after the least common multiple of their lengths (at N = 100
+    840 steps, for cycles of 1 to 30), while each sensor alone repeats within a few steps.
+    So the results are kept per item: ``get(inputs, compute)`` with `inputs` a tuple of
+    arrays along the items (axis 0) returns ``compute()``'s parts (arrays along the items,
+    or sequences of one value per item) for the whole stack; when every item's inputs are
+    kept it assembles them from the kept items instead (arrays stacked, sequences as
+    tuples). Exact when an item's results depend only on its own inputs and place in the
+    stack (each table is one place): batched numpy arithmetic has no terms across items.
+    """
+
+    def __init__(self, count, size=STACKED_SIZE):
+        """Keep up to `size` inputs for each of `count` items."""
+        self.count = int(count)
+        self.size = size
+        self._items = [Repeats(size) for _ in range(self.count)]
+        self._inputs = None         # (shape, dtype) of each input, the tables' layout
+        self._parts = None          # (shape, dtype) of each array part, None for sequences
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, inputs, compute):
+        """Return the parts of ``compute()`` for `inputs`, from the kept items if all are."""
+        inputs = [np.ascontiguousarray(x) for x in inputs]
+        layout = tuple((x.shape, x.dtype.str) for x in inputs)
+        if layout != self._inputs:
+            self._items = [Repeats(self.size) for _ in range(self.count)]
+            self._inputs, self._parts = layout, None
+        # An item's key: its slice of each input's bytes (the layout is fixed above). Bytes,
+        # not arrays, both ways: 100 slices and one join cost less than 100 small arrays.
+        blobs = [x.tobytes() for x in inputs]
+        widths = [len(b) // self.count for b in blobs]
+        keys = [tuple(b[a * w:(a + 1) * w] for b, w in zip(blobs, widths))
+                for a in range(self.count)]
+        kept = [table.peek(key) for table, key in zip(self._items, keys)]
+        if self._parts is not None and all(k is not None for k in kept):
+            self.hits += 1
+            return tuple(tuple(k[p] for k in kept) if form is None else
+                         np.frombuffer(b''.join(k[p] for k in kept), form[1]).reshape(form[0])
+                         for p, form in enumerate(self._parts))
+        self.misses += 1
+        parts = frozen(tuple(compute()))
+        self._parts = tuple((p.shape, p.dtype) if isinstance(p, np.ndarray) else None
+                            for p in parts)
+        for a, (table, key) in enumerate(zip(self._items, keys)):
+            table.put(key, tuple(p[a] if form is None else p[a].tobytes()
+                                 for p, form in zip(parts, self._parts)))
+        return parts

@@ -67,8 +67,8 @@ class MonitorCore(SensorReports):
         self.sensors = {i: SensorState(i) for i in self.ids}
         self.watches = [covariance_watch(scenario, self.terms.phi_f[a], 'Sigma^f')
                         for a in range(self.N)]
-        self._repeats = repeat.Repeats()
-        self._order = repeat.Repeats()      # Sigma^t <= Sigma^f, by the same two matrices
+        self._repeats = repeat.StackedRepeats(self.N)
+        self._order = repeat.StackedRepeats(self.N)     # Sigma^t <= Sigma^f, sensor by sensor
         self._repeatable = not any(w.unseen for w in self.watches)
         start = np.broadcast_to(scenario.P0, (self.N, self.n, self.n))
         # Without the actual covariances only Sigma^f can be computed (what the filter believes).
@@ -277,17 +277,20 @@ class MonitorCore(SensorReports):
         terms = self._terms(ests)
         frozen = [a for a in range(self.N) if a + 1 not in ests]
         if terms is self.terms and not frozen and self._repeatable:
-            # Normal operation: the same terms each step, so the indices repeat (core.repeat).
-            # check_all keeps no state that its verdicts use when no watch looks for growth.
-            new, checked, finite = self._repeats.get(
-                repeat.key_of(*(old[key] for key in self.keys)),
-                lambda: self._covariances(terms, old, frozen))
+            # Normal operation: the same terms each step, so each sensor's indices repeat
+            # (core.repeat). check_all keeps no state that its verdicts use when no watch
+            # looks for growth.
+            def compute():
+                new, checked, finite = self._covariances(terms, old, frozen)
+                return tuple(new[key] for key in self.keys) + (checked, finite)
+
+            *mats, checked, finite = self._repeats.get(tuple(old[key] for key in self.keys),
+                                                       compute)
+            new = dict(zip(self.keys, mats))
         else:
             new, checked, finite = self._covariances(terms, old, frozen)
-        # A new dict each step: the state's entries are replaced later (a rejoin, a catch-up),
-        # and the kept dict must not change with them. Kept arrays are read-only: copied to
-        # be changed.
-        new = dict(new) if finite.all() else {key: new[key].copy() for key in self.keys}
+        if not finite.all():
+            new = {key: new[key].copy() for key in self.keys}      # kept arrays are read-only
         for a in (a for a in range(self.N) if a + 1 in ests):
             s, (_, text), est = self.sensors[a + 1], checked[a], ests[a + 1]
             if est.health:
@@ -312,8 +315,8 @@ class MonitorCore(SensorReports):
         self.k = k
         sigma, sigma_f, sigma_t = (new.get(key) for key in INDEX_KEYS)
         overconfident = (np.zeros(self.N, dtype=bool) if sigma_t is None else
-                         self._order.get(repeat.key_of(sigma_t, sigma_f), lambda: ~np.isin(
-                             indices.loewner(sigma_t, sigma_f), ('<=', '='))))
+                         self._order.get((sigma_t, sigma_f), lambda: (~np.isin(
+                             indices.loewner(sigma_t, sigma_f), ('<=', '=')),))[0])
         # Every sensor at once: one numpy call per quantity, not one per sensor.
         present = tuple(i for i in self.ids if i in ests)
         rel_err = np.full(self.N, np.nan)
