@@ -113,7 +113,7 @@ def _step(filters, ys):
 
 
 def test_a_sensor_filter_that_looks_up_its_covariances_changes_no_bit():
-    """Every sensor's x and P at every step: bit for bit those of a filter keeping nothing."""
+    """Every sensor's x, P and innovation at every step: bit for bit those of one keeping none."""
     s = _cv2d()
     _, meas = simulate(s, STEPS, 11)
     kept, computed = _filters(s, True), _filters(s, False)
@@ -122,6 +122,9 @@ def test_a_sensor_filter_that_looks_up_its_covariances_changes_no_bit():
         a, b = _step(kept, ys), _step(computed, ys)
         for i, ((xa, Pa), (xb, Pb)) in enumerate(zip(a, b)):
             assert xa.tobytes() == xb.tobytes() and Pa.tobytes() == Pb.tobytes(), (k, i + 1)
+            # The innovation's S comes with P_{k|k-1} from the same table.
+            for u, v in zip(kept[i].innovation(), computed[i].innovation()):
+                assert (u is None and v is None) or u.tobytes() == v.tobytes(), (k, i + 1)
     hits = [(f._repeats_prior.hits, f._repeats_post.hits) for f in kept]
     assert min(min(h) for h in hits) > STEPS // 4, f'converged steps not looked up: {hits}'
     # Each sensor computes its steps before convergence (cv2d: 62) and after the events.

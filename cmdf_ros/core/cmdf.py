@@ -166,7 +166,7 @@ class SensorFilter:
         self._repeats_prior = Repeats()
         self._repeats_post = Repeats()
         self._prior = None
-        self._last = None       # (y, x_{k|k-1}, P_{k|k-1}) of the last begin_step
+        self._last = None       # (y, x_{k|k-1}, P_{k|k-1}, S) of the last begin_step
 
     @property
     def neighbours(self):
@@ -187,18 +187,23 @@ class SensorFilter:
                                  f'({self.sensor.m},), got {y.shape}')
             if not np.all(np.isfinite(y)):
                 raise ValueError(f'sensor {self.sensor_id}: measurement is not finite: {y}')
-        # The covariances repeat once they have converged (core.repeat): P_{k|k-1} and
+        # The covariances repeat once they have converged (core.repeat): (P_{k|k-1}, S) and
         # (P_{k|k-1}^-1, P_{k|k}) are then looked up by their inputs' bytes, not recomputed.
-        P_prior = self._repeats_prior.get(
-            key_of(self.P), lambda: predict_covariance(s.F, s.Q_nominal, self.P))
+        P_prior, S = self._repeats_prior.get(key_of(self.P), self._priors)
         self._prior = (s.F @ self.x, P_prior)
-        self._last = (y,) + self._prior
+        self._last = (y,) + self._prior + (S,)
         if y is None:
             return self._no_measurement
         H = self.sensor.H
         # V as local_information computes it; U^(0)_i is the same every step.
         V = s.N * (H.T @ np.linalg.solve(self.sensor.R_nominal, y))
         return flat_terms(self._U0, V, self._unit)
+
+    def _priors(self):
+        """Return P_{k|k-1} = F P F^T + Q^u and S = H_i P_{k|k-1} H_i^T + R^u_i."""
+        P_prior = predict_covariance(self.scenario.F, self.scenario.Q_nominal, self.P)
+        H = self.sensor.H
+        return P_prior, sym(H @ P_prior @ H.T + self.sensor.R_nominal)
 
     def innovation(self):
         """
@@ -209,11 +214,10 @@ class SensorFilter:
         """
         if self._last is None:
             raise RuntimeError('innovation() called before begin_step()')
-        y, x_prior, P_prior = self._last
+        y, x_prior, _, S = self._last
         if y is None:
             return None, None
-        H = self.sensor.H
-        return y - H @ x_prior, sym(H @ P_prior @ H.T + self.sensor.R_nominal)
+        return y - self.sensor.H @ x_prior, S
 
     def mix_round(self, received):
         """
