@@ -4,8 +4,8 @@ core.repeat: covariance results looked up by their inputs' bytes change no bit o
 Each test runs the same arithmetic twice over a run long enough for the covariances to
 converge (so that they repeat and the look-ups hit), with events after convergence that make
 new inputs (missed measurements; for the monitor also other coefficients, a rejoin and a
-catch-up): once as the package runs it, once with nothing kept (``Repeats(0)``, every step
-computed). Both must agree bit for bit, and the look-ups must have been used.
+catch-up): once as the package runs it, once with nothing kept (tables of size 0, every
+step computed). Both must agree bit for bit, and the look-ups must have been used.
 """
 
 import os
@@ -68,33 +68,39 @@ def test_repeats_hands_back_the_kept_result_of_the_same_bytes_read_only():
 
 
 def test_stacked_repeats_assemble_the_items_kept_one_by_one():
-    """A stack is looked up when every item's inputs were seen, in any other stack."""
+    """A stack is looked up when every item's inputs were kept at its place, from any stack."""
     calls = []
 
-    def compute(X):
+    def compute(X, Y):
         def run():
-            calls.append(X.copy())
-            return 2 * X, [f'item {v}' for v in X[:, 0]]
+            calls.append(1)
+            return 2 * X + Y, X[:, 0] > 2, [f'item {v}' for v in X[:, 0]]
         return run
 
+    def get(rep, X, Y):
+        return rep.get((X, Y), compute(X, Y))
+
     rep = StackedRepeats(3, size=4)
-    a = np.array([[1.0], [2.0], [3.0]])
-    b = np.array([[1.0], [5.0], [3.0]])
-    c = np.array([[4.0], [2.0], [6.0]])       # item 0 of c only was never at place 0
+    a, b = np.array([[1.0], [2.0], [3.0]]), np.array([[4.0], [5.0], [6.0]])
+    Y = np.ones((3, 1))
     for X in (a, b):
-        doubled, texts = rep.get((X,), compute(X))
-        assert doubled.tolist() == (2 * X).tolist() and texts == [f'item {v}' for v in X[:, 0]]
-    mixed = np.array([[1.0], [2.0], [3.0]])
-    doubled, texts = rep.get((mixed,), compute(mixed))
-    assert len(calls) == 2 and texts == ('item 1.0', 'item 2.0', 'item 3.0')
-    assert doubled.tolist() == [[2.0], [4.0], [6.0]] and not doubled.flags.writeable
-    swapped = np.array([[1.0], [2.0], [3.0]])[[0, 1, 2]]
-    rep.get((swapped,), compute(swapped))
-    rep.get((c,), compute(c))                 # 4.0 at place 0 and 6.0 at place 2 are new
-    assert len(calls) == 3 and (rep.hits, rep.misses) == (2, 3)
-    # Place matters: the values of b's item 1 at place 0 are not kept there.
-    rep.get((np.array([[5.0], [2.0], [3.0]]),), compute(a))
+        get(rep, X, Y)
+    mixed = np.array([[1.0], [5.0], [3.0]])         # never seen whole, every item kept
+    out, big, texts = get(rep, mixed, Y)
+    assert len(calls) == 2 and (rep.hits, rep.misses) == (1, 2)
+    assert out.tolist() == [[3.0], [11.0], [7.0]] and not out.flags.writeable
+    assert big.tolist() == [False, True, True] and big.dtype == bool
+    assert texts == ('item 1.0', 'item 5.0', 'item 3.0')
+    get(rep, a[::-1], Y)                            # 3.0 was never at place 0: computed
+    assert len(calls) == 3
+    get(rep, mixed, 2 * Y)                          # the second input is part of the key
     assert len(calls) == 4
+    get(rep, mixed.astype(np.float32), Y)           # another layout: new, empty tables
+    assert len(calls) == 5
+    first = get(rep, mixed, Y)                      # ... so the float64 stack is new again
+    assert len(calls) == 6 and first[2] == texts    # (a miss also gives tuples)
+    with pytest.raises(ValueError, match='3 items along axis 0'):
+        rep.get((np.ones(4),), compute(a, Y))
 
 
 def _filters(s, keep):

@@ -210,7 +210,8 @@ class SensorFilter:
         Return (nu, S) of the step begun last: nu = y - H_i x_{k|k-1}, S = H_i P H_i^T + R^u_i.
 
         P is P_{k|k-1}; both are None when that step had no measurement. Still available
-        after `finish`, until the next `begin_step` or `reset`.
+        after `finish`, until the next `begin_step` or `reset`. S is read-only (core.repeat:
+        the same object in every converged step).
         """
         if self._last is None:
             raise RuntimeError('innovation() called before begin_step()')

@@ -7,7 +7,8 @@ in floating point, a fixed point or a short cycle, and from then on every step r
 same arithmetic on the same bytes. Iterated from P0 (core.indices.index_step, every sensor
 measuring): case5 repeats after 16 steps (a cycle of 2), cv2d after 62 (2), robots_gps after
 202 (6). `Repeats` keeps the results of the last few inputs and hands them back for the same
-bytes: the same numbers bit for bit, without the arithmetic. Anything else (another
+bytes: the same numbers bit for bit, without the arithmetic; `StackedRepeats` does it item
+by item for a batched computation (the monitor's sensors). Anything else (another
 coefficient, a missed measurement, a rejoin) is new bytes and is computed as before.
 """
 
@@ -75,7 +76,7 @@ class Repeats:
         """Keep `value` (not None) for `key`, the oldest input going first; return it."""
         if self.size <= 0:
             return value
-        if len(self._kept) >= self.size:
+        if key not in self._kept and len(self._kept) >= self.size:
             del self._kept[next(iter(self._kept))]
         self._kept[key] = value
         return value
@@ -97,8 +98,10 @@ class StackedRepeats:
     arrays along the items (axis 0) returns ``compute()``'s parts (arrays along the items,
     or sequences of one value per item) for the whole stack; when every item's inputs are
     kept it assembles them from the kept items instead (arrays stacked, sequences as
-    tuples). Exact when an item's results depend only on its own inputs and place in the
-    stack (each table is one place): batched numpy arithmetic has no terms across items.
+    tuples). Exact when an item's results depend only on its own inputs, its place in the
+    stack (each table is one place) and the stack's shape: batched numpy arithmetic has no
+    terms across items, but a matrix product of the stack may round its last row otherwise
+    when the stack has another number of rows, so a new layout starts empty tables.
     """
 
     def __init__(self, count, size=STACKED_SIZE):
@@ -116,6 +119,10 @@ class StackedRepeats:
         inputs = [np.ascontiguousarray(x) for x in inputs]
         layout = tuple((x.shape, x.dtype.str) for x in inputs)
         if layout != self._inputs:
+            if any(x.shape[:1] != (self.count,) or x.dtype.hasobject for x in inputs):
+                raise ValueError(f'StackedRepeats: inputs must be numeric arrays of '
+                                 f'{self.count} items along axis 0, got {layout}')
+            # Also the stack's shape, not only the keys' widths (see the class docstring).
             self._items = [Repeats(self.size) for _ in range(self.count)]
             self._inputs, self._parts = layout, None
         # An item's key: its slice of each input's bytes (the layout is fixed above). Bytes,
@@ -131,10 +138,16 @@ class StackedRepeats:
                          np.frombuffer(b''.join(k[p] for k in kept), form[1]).reshape(form[0])
                          for p, form in enumerate(self._parts))
         self.misses += 1
-        parts = frozen(tuple(compute()))
-        self._parts = tuple((p.shape, p.dtype) if isinstance(p, np.ndarray) else None
-                            for p in parts)
-        for a, (table, key) in enumerate(zip(self._items, keys)):
-            table.put(key, tuple(p[a] if form is None else p[a].tobytes()
-                                 for p, form in zip(parts, self._parts)))
+        parts = frozen(tuple(p if isinstance(p, np.ndarray) else tuple(p) for p in compute()))
+        forms = tuple((p.shape, p.dtype) if isinstance(p, np.ndarray) else None for p in parts)
+        if any(len(p) != self.count for p in parts):
+            raise ValueError(f'StackedRepeats: every part must have {self.count} items')
+        if forms != self._parts:
+            # Kept bytes are only joined into the forms they were kept in.
+            self._items = [Repeats(self.size) for _ in range(self.count)]
+            self._parts = forms
+        for a, (table, key, got) in enumerate(zip(self._items, keys, kept)):
+            if got is None:
+                table.put(key, tuple(p[a] if form is None else p[a].tobytes()
+                                     for p, form in zip(parts, forms)))
         return parts

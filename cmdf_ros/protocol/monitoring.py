@@ -304,6 +304,12 @@ class MonitorCore(SensorReports):
                 s.health = text or 'an index is not finite (frozen)'
         return new
 
+    def _overconfident(self, sigma_t, sigma_f):
+        """Return, sensor by sensor, whether Sigma^t <= Sigma^f fails (kept by its inputs)."""
+        def compute():
+            return (~np.isin(indices.loewner(sigma_t, sigma_f), ('<=', '=')),)
+        return self._order.get((sigma_t, sigma_f), compute)[0]
+
     def _step(self, k, truth, ests, now):
         caught = {i: self._catch_up(k, i) for i in ests if self.sensors[i].late}
         # Only needed to say why a sensor is missing; nobody is, in normal operation.
@@ -315,8 +321,7 @@ class MonitorCore(SensorReports):
         self.k = k
         sigma, sigma_f, sigma_t = (new.get(key) for key in INDEX_KEYS)
         overconfident = (np.zeros(self.N, dtype=bool) if sigma_t is None else
-                         self._order.get((sigma_t, sigma_f), lambda: (~np.isin(
-                             indices.loewner(sigma_t, sigma_f), ('<=', '=')),))[0])
+                         self._overconfident(sigma_t, sigma_f))
         # Every sensor at once: one numpy call per quantity, not one per sensor.
         present = tuple(i for i in self.ids if i in ests)
         rel_err = np.full(self.N, np.nan)
