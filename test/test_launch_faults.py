@@ -152,25 +152,38 @@ def test_finished_waits_for_the_children_that_count(tmp_path, children):
     assert all(c.poll() is not None for c in children)
 
 
-def test_empty_port_files_that_nobody_holds_are_removed(tmp_path, monkeypatch):
-    """An empty fastrtps_port file without lock files, and old enough, goes; nothing else."""
+def test_port_files_and_mutexes_that_nobody_holds_are_removed(tmp_path, monkeypatch):
+    """
+    A port without lock files, or a port mutex, old enough and mapped by no process, goes.
+
+    With its mutex (or port): a participant later given that port would open the broken
+    one, or wait on the mutex a dead process holds, for ever. Kept: a port with a lock file
+    (the tool's to judge), one just written, one a live process maps (here this one), and
+    anything that is not a port.
+    """
+    import mmap
     import os
     import time
 
-    from cmdf_ros.tools.launch import children
+    from cmdf_ros.tools.launch import shm
 
-    monkeypatch.setattr(children, 'SHM_DIR', str(tmp_path))
+    monkeypatch.setattr(shm, 'SHM_DIR', str(tmp_path))
     old = time.time() - 60
     files = {'fastrtps_port31675': b'', 'fastrtps_port31677': b'', 'fastrtps_port31677_el': b'',
-             'fastrtps_port31679': b'x' * 64, 'fastrtps_port31681': b'',
-             'sem.fastrtps_port31675_mutex': b'', 'fastrtps_0011223344556677': b''}
+             'fastrtps_port31679': b'x' * 64, 'sem.fastrtps_port31679_mutex': b'\0' * 32,
+             'fastrtps_port31681': b'', 'sem.fastrtps_port31675_mutex': b'\0' * 32,
+             'sem.fastrtps_port27411_mutex': b'\0' * 32, 'fastrtps_port31683': b'x' * 64,
+             'fastrtps_0011223344556677': b'', 'sem.other': b'\0' * 32}
     for name, data in files.items():
         (tmp_path / name).write_bytes(data)
         if name != 'fastrtps_port31681':              # just created: may be on its way
             os.utime(tmp_path / name, (old, old))
-    children._remove_empty_ports()
+    with open(tmp_path / 'fastrtps_port31683', 'r+b') as f, mmap.mmap(f.fileno(), 64):
+        shm.remove_dead_ports()
     left = sorted(p.name for p in tmp_path.iterdir())
-    assert left == sorted(set(files) - {'fastrtps_port31675'}), left
+    gone = {'fastrtps_port31675', 'sem.fastrtps_port31675_mutex', 'fastrtps_port31679',
+            'sem.fastrtps_port31679_mutex', 'sem.fastrtps_port27411_mutex'}
+    assert left == sorted(set(files) - gone), left
 
 
 def test_renice_reaches_every_thread_of_a_child(tmp_path):

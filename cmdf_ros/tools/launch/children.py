@@ -10,7 +10,6 @@ import functools
 import os
 import random
 import re
-import shutil
 import signal
 import subprocess
 import sys
@@ -18,6 +17,7 @@ import tempfile
 import time
 
 from ..cli import CliError, EXIT_FAILED
+from .shm import clean_shm  # noqa: F401 (launcher, tests and benches import it here)
 
 GRACE_INT = 5.0
 """Seconds the children get to exit after SIGINT before SIGTERM."""
@@ -312,62 +312,3 @@ def stop_all(children, grace_int=GRACE_INT, grace_term=GRACE_TERM):
         end = time.monotonic() + grace
         while time.monotonic() < end and any(c.poll() is None for c in running):
             time.sleep(0.05)
-
-
-def clean_shm(env):
-    """
-    Remove what Fast DDS processes that died left in shared memory (`fastdds shm clean`).
-
-    Every run leaves SHM ports and segments of its nodes in /dev/shm (measured: 15 ports and
-    7 segments after a cv2d run, more with killed processes); this machine had 13 000 such
-    files (2.5 GB) after some hundred test runs, and new participants were seen not to
-    discover some of the others for a minute (Fast DDS #5053, #2790 and their kin). The tool
-    removes only files whose owner is gone (it checks their locks). Without it nothing
-    happens.
-    """
-    _remove_empty_ports()
-    script = os.path.join(sys.prefix, 'tools', 'fastdds', 'fastdds.py')
-    if os.path.isfile(script):
-        argv = [sys.executable, script]
-    else:
-        tool = shutil.which('fastdds', path=env.get('PATH'))
-        if tool is None:
-            return
-        argv = [tool]
-    try:
-        subprocess.run(argv + ['shm', 'clean'], env=env, stdout=subprocess.DEVNULL,
-                       stderr=subprocess.DEVNULL, timeout=30)
-    except (OSError, subprocess.SubprocessError):
-        pass
-
-
-SHM_DIR = '/dev/shm'
-
-
-def _remove_empty_ports(min_age=10.0):
-    """
-    Remove empty Fast DDS port files that no process holds (the tool does not see them).
-
-    A process killed while it created its shared-memory port can leave the port file empty
-    and without its lock files. Every later participant given that port (the same domain
-    and participant index) then opens the broken file: here a sensor of domain 97 never
-    discovered the monitor in 60 s, twice, until the empty fastrtps_port31675 was removed.
-    Only files older than `min_age` s, empty and with neither lock file, are removed.
-    """
-    try:
-        names = os.listdir(SHM_DIR)
-    except OSError:
-        return
-    present = set(names)
-    now = time.time()
-    for name in names:
-        if (not name.startswith('fastrtps_port') or name.endswith(('_el', '_sl'))
-                or f'{name}_el' in present or f'{name}_sl' in present):
-            continue
-        path = os.path.join(SHM_DIR, name)
-        try:
-            st = os.stat(path)
-            if st.st_size == 0 and now - st.st_mtime > min_age:
-                os.remove(path)
-        except OSError:
-            pass

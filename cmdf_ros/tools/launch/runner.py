@@ -14,10 +14,12 @@ import sys
 import tempfile
 import time
 
-from .children import child_env, Child, clean_shm, MONITOR_NICE, node_commands, pick_domain
+from .children import child_env, Child, MONITOR_NICE, node_commands, pick_domain
 from .children import sensor_ids
 from .children import stop_all
 from .faults import Faults
+from .shm import clean_shm
+from .shm import remove_dead_ports
 from ..cli import CliError, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from ..progress import StepCounter
 from ...codec.auth import make_key
@@ -103,6 +105,8 @@ def run(args, checked, stream=None):
     run_dir = tempfile.mkdtemp(prefix='cmdf_launch_')
     record_path = args.record or os.path.join(run_dir, 'record.jsonl')
     env = child_env(domain, os.path.join(run_dir, 'ros_log'))
+    # A port a killed run left broken would hang this run's node given it (shm.py).
+    remove_dead_ports()
     err = sys.stderr if stream is None else stream
     err.write(f'{PROG}: {scenario.name}: N={scenario.N}, L={scenario.L}, '
               f'steps={steps or "until Ctrl-C"}, ROS_DOMAIN_ID={domain}, logs in {run_dir}\n')
@@ -211,7 +215,7 @@ def run(args, checked, stream=None):
         stop_all(children)
         for s, handler in old.items():
             signal.signal(s, handler)
-        # The nodes' shared memory outlives them, killed or not (children.clean_shm).
+        # The nodes' shared memory outlives them, killed or not (shm.clean_shm).
         clean_shm(env)
         if lock is not None:
             lock.close()
