@@ -79,7 +79,7 @@ import barrier  # noqa: E402
 from cmdf_ros import codec  # noqa: E402
 from cmdf_ros.core.scenario import load_scenario  # noqa: E402
 from cmdf_ros.tools import launch  # noqa: E402
-from cmdf_ros.tools.launch.children import clean_shm  # noqa: E402
+from cmdf_ros.tools.launch.shm import clean_shm  # noqa: E402
 import netutil  # noqa: E402
 
 CASE5 = os.path.join(REPO, 'config', 'scenarios', 'case5.yaml')

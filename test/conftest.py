@@ -4,13 +4,13 @@ Suite-wide fixtures: shared memory left by killed DDS processes is cleaned after
 Many network tests SIGKILL nodes; each death leaves Fast DDS shared-memory ports and
 segments in /dev/shm. Thousands of them were seen on this machine, and with them two
 processes of a later test that did not discover each other for a minute. After every test
-module the files whose owner is gone are removed (cmdf_ros.tools.launch.children.clean_shm,
+module the files whose owner is gone are removed (cmdf_ros.tools.launch.shm.clean_shm,
 the `fastdds shm clean` tool of the Fast DDS wheels); files in use are left alone.
 """
 
 import os
 
-from cmdf_ros.tools.launch.children import clean_shm
+from cmdf_ros.tools.launch.shm import clean_shm
 import pytest
 
 

@@ -437,7 +437,7 @@ def test_a_sensor_killed_from_outside_is_a_fault_not_the_end(tmp_path, restart):
     rc, out, err, killed_at = _act_on_sensor_3(name, steps, record, extra, tmp_path, 15, kill)
     assert rc == 0, err
     assert 'sensor 3 (pid' in err and 'died by signal SIGKILL' in err
-    # cmdf-launch removed the shared memory its killed child left (children.clean_shm).
+    # cmdf-launch removed the shared memory its killed child left (shm.clean_shm).
     shm = netutil.shm_clean()
     assert '0 zombie ports cleaned' in shm, shm
     records = netutil.read_record(record)

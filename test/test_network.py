@@ -328,7 +328,7 @@ def test_a_run_leaves_no_file_in_the_temp_dir(tmp_path, keep):
     report = json.loads(out)
     assert report['steps'] == 5
     # Nor in shared memory: what the nodes' Fast DDS left in /dev/shm is removed at the end
-    # (tools.launch.children.clean_shm); the tool finds nothing left to clean.
+    # (tools.launch.shm.clean_shm); the tool finds nothing left to clean.
     shm = netutil.shm_clean()
     assert '0 zombie ports cleaned' in shm and '0 zombie segments cleaned' in shm, shm
     left = sorted(p.name for p in tmp.iterdir() if p.name != 'cmdf_ros_domains')

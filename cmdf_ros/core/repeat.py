@@ -29,16 +29,16 @@ def key_of(*arrays):
     return tuple((a.shape, a.dtype.str, a.tobytes()) for a in map(np.asarray, arrays))
 
 
-def frozen(value):
+def read_only(value):
     """Make the arrays in `value` (an array, or a tuple, list or dict of them) read-only."""
     if isinstance(value, np.ndarray):
         value.setflags(write=False)
     elif isinstance(value, dict):
         for v in value.values():
-            frozen(v)
+            read_only(v)
     elif isinstance(value, (tuple, list)):
         for v in value:
-            frozen(v)
+            read_only(v)
     return value
 
 
@@ -47,7 +47,7 @@ class Repeats:
     The results of a deterministic computation for its last `size` distinct inputs.
 
     ``get(key, compute)`` returns the result kept for `key` (from `key_of`), else
-    ``compute()``, kept. Kept arrays are made read-only (`frozen`), since the same objects
+    ``compute()``, kept. Kept arrays are made read-only (`read_only`), since the same objects
     are handed out again: a caller that must change one copies it first. `hits` and `misses`
     count the calls (the benchmarks print them).
     """
@@ -66,7 +66,7 @@ class Repeats:
             self.hits += 1
             return out
         self.misses += 1
-        return self.put(key, frozen(compute()))
+        return self.put(key, read_only(compute()))
 
     def peek(self, key):
         """Return the result kept for `key`, or None (counts nothing)."""
@@ -80,10 +80,6 @@ class Repeats:
             del self._kept[next(iter(self._kept))]
         self._kept[key] = value
         return value
-
-    def clear(self):
-        """Forget every kept result (e.g. after a reset that changes what the key omits)."""
-        self._kept.clear()
 
 
 class StackedRepeats:
@@ -138,7 +134,7 @@ class StackedRepeats:
                          np.frombuffer(b''.join(k[p] for k in kept), form[1]).reshape(form[0])
                          for p, form in enumerate(self._parts))
         self.misses += 1
-        parts = frozen(tuple(p if isinstance(p, np.ndarray) else tuple(p) for p in compute()))
+        parts = read_only(tuple(p if isinstance(p, np.ndarray) else tuple(p) for p in compute()))
         forms = tuple((p.shape, p.dtype) if isinstance(p, np.ndarray) else None for p in parts)
         if any(len(p) != self.count for p in parts):
             raise ValueError(f'StackedRepeats: every part must have {self.count} items')

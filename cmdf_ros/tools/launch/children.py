@@ -17,7 +17,6 @@ import tempfile
 import time
 
 from ..cli import CliError, EXIT_FAILED
-from .shm import clean_shm  # noqa: F401 (launcher, tests and benches import it here)
 
 GRACE_INT = 5.0
 """Seconds the children get to exit after SIGINT before SIGTERM."""
